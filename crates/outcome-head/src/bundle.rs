@@ -1,0 +1,272 @@
+//! Reading a bundle's head: `head.json`, `head.safetensors`, `manifest.json`.
+//!
+//! Validation order: the manifest hashes of both head files first (a file
+//! that changed since export is refused before it is parsed), then the
+//! schema version and fields of `head.json`, then every tensor's presence,
+//! dtype, shape and finiteness. Tensors the layout does not name are refused
+//! too, so a bundle from a different layout cannot load by accident.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::error::{Error, Result};
+
+/// The `head.json` schema version this build reads and writes.
+pub const SCHEMA_VERSION: u64 = 1;
+/// File name of the head's weights inside a bundle.
+pub const HEAD_WEIGHTS: &str = "head.safetensors";
+/// File name of the head's description inside a bundle.
+pub const HEAD_JSON: &str = "head.json";
+/// File name of the bundle manifest.
+pub const MANIFEST: &str = "manifest.json";
+/// Number of head outputs per (z, a) pair.
+pub const N_OUTPUTS: usize = 6;
+/// The head outputs, in storage order (DESIGN §3, paper Eq. headfactor).
+pub const OUTPUT_NAMES: [&str; N_OUTPUTS] = [
+    "success_logit",
+    "margin_mean",
+    "margin_log_std",
+    "slip_zero_logit",
+    "slip_log_mean",
+    "slip_log_std",
+];
+
+/// The content of `head.json`: the layout of the outcome head.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeadSpec {
+    /// Version of this schema; must equal [`SCHEMA_VERSION`].
+    pub schema_version: u64,
+    /// Latent dimension d.
+    pub latent_dim: usize,
+    /// Action dimension (7: translation, axis-angle, width; Eq. action).
+    pub action_dim: usize,
+    /// Default layer width the lists below were built from.
+    pub hidden: usize,
+    /// Output widths of the action MLP layers, each followed by the
+    /// activation; the last one is the embedding width that FiLM modulates.
+    pub action_layers: Vec<usize>,
+    /// Output widths of the trunk layers, each followed by the activation.
+    pub trunk_layers: Vec<usize>,
+    /// Activation function; only `"silu"` is defined.
+    pub activation: String,
+    /// Mean subtracted from each action coordinate before the action MLP.
+    pub action_mean: Vec<f32>,
+    /// Standard deviation dividing each centred action coordinate.
+    pub action_std: Vec<f32>,
+    /// Output names in order; must equal [`OUTPUT_NAMES`].
+    pub outputs: Vec<String>,
+    /// Hash of the training configuration that produced the head.
+    pub config_hash: String,
+}
+
+impl HeadSpec {
+    /// Checks every field for values the head cannot use.
+    pub fn validate(&self, file: &Path) -> Result<()> {
+        let bad = |field: &str, message: String| Error::InvalidField {
+            file: file.to_path_buf(),
+            field: field.to_string(),
+            message,
+        };
+        if self.schema_version != SCHEMA_VERSION {
+            return Err(Error::SchemaVersion {
+                file: file.to_path_buf(),
+                found: self.schema_version,
+                supported: SCHEMA_VERSION,
+            });
+        }
+        if self.latent_dim == 0 {
+            return Err(bad("latent_dim", "must be positive".into()));
+        }
+        if self.action_dim != 7 {
+            return Err(bad("action_dim", format!("must be 7 (Eq. action), found {}", self.action_dim)));
+        }
+        for (field, list) in [("action_layers", &self.action_layers), ("trunk_layers", &self.trunk_layers)] {
+            if list.is_empty() || list.contains(&0) {
+                return Err(bad(field, format!("must be a non-empty list of positive widths, found {list:?}")));
+            }
+        }
+        if self.activation != "silu" {
+            return Err(bad("activation", format!("only \"silu\" is defined, found {:?}", self.activation)));
+        }
+        for (field, v) in [("action_mean", &self.action_mean), ("action_std", &self.action_std)] {
+            if v.len() != self.action_dim {
+                return Err(bad(field, format!("needs {} values, found {}", self.action_dim, v.len())));
+            }
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(bad(field, format!("value {i} is not finite")));
+            }
+        }
+        if let Some(i) = self.action_std.iter().position(|&x| x <= 0.0) {
+            return Err(bad("action_std", format!("value {i} is not positive")));
+        }
+        if self.outputs.iter().map(String::as_str).ne(OUTPUT_NAMES) {
+            return Err(bad("outputs", format!("must be {OUTPUT_NAMES:?}, found {:?}", self.outputs)));
+        }
+        Ok(())
+    }
+
+    /// The tensors the layout needs, as (name, shape) in a fixed order.
+    pub fn tensor_shapes(&self) -> Vec<(String, Vec<usize>)> {
+        let mut v = Vec::new();
+        let mut n_in = self.action_dim;
+        for (i, &w) in self.action_layers.iter().enumerate() {
+            v.push((format!("action.{i}.weight"), vec![w, n_in]));
+            v.push((format!("action.{i}.bias"), vec![w]));
+            n_in = w;
+        }
+        let emb = n_in;
+        for part in ["gamma", "beta"] {
+            v.push((format!("film.{part}.weight"), vec![emb, self.latent_dim]));
+            v.push((format!("film.{part}.bias"), vec![emb]));
+        }
+        for (i, &w) in self.trunk_layers.iter().enumerate() {
+            v.push((format!("trunk.{i}.weight"), vec![w, n_in]));
+            v.push((format!("trunk.{i}.bias"), vec![w]));
+            n_in = w;
+        }
+        v.push(("out.weight".into(), vec![N_OUTPUTS, n_in]));
+        v.push(("out.bias".into(), vec![N_OUTPUTS]));
+        v
+    }
+}
+
+/// The content of `manifest.json` (DESIGN §3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// sha256 (lower-case hex) of every file of the bundle, by file name.
+    pub files: BTreeMap<String, String>,
+    /// Hash of the dataset manifest the bundle was trained on, if any.
+    #[serde(default)]
+    pub dataset_manifest_hash: Option<String>,
+    /// Git commit of the code that exported the bundle, if known.
+    #[serde(default)]
+    pub git_commit: Option<String>,
+}
+
+/// Lower-case hex sha256 of a byte string.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>> {
+    fs::read(path).map_err(|source| Error::Io { file: path.to_path_buf(), source })
+}
+
+/// Reads `manifest.json` from a bundle folder.
+pub fn read_manifest(dir: &Path) -> Result<Manifest> {
+    let file = dir.join(MANIFEST);
+    let bytes = read_file(&file)?;
+    serde_json::from_slice(&bytes).map_err(|e| Error::Json { file, message: e.to_string() })
+}
+
+/// Checks a file's bytes against the manifest entry of the same name.
+pub fn check_hash(dir: &Path, manifest: &Manifest, name: &str, bytes: &[u8]) -> Result<()> {
+    let expected = manifest.files.get(name).ok_or_else(|| Error::InvalidField {
+        file: dir.join(MANIFEST),
+        field: format!("files.{name}"),
+        message: "no hash recorded for this file".into(),
+    })?;
+    let found = sha256_hex(bytes);
+    if *expected != found {
+        return Err(Error::HashMismatch { file: dir.join(name), expected: expected.clone(), found });
+    }
+    Ok(())
+}
+
+/// The raw, validated contents of a bundle's head.
+#[derive(Debug, Clone)]
+pub struct HeadBundle {
+    /// The parsed `head.json`.
+    pub spec: HeadSpec,
+    /// Every tensor of the layout, row-major f32, by name.
+    pub tensors: BTreeMap<String, Vec<f32>>,
+    /// The bundle folder it was read from.
+    pub dir: PathBuf,
+}
+
+impl HeadBundle {
+    /// Reads and validates the head of the bundle in `dir`.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let manifest = read_manifest(dir)?;
+        let json_path = dir.join(HEAD_JSON);
+        let json_bytes = read_file(&json_path)?;
+        check_hash(dir, &manifest, HEAD_JSON, &json_bytes)?;
+        let st_path = dir.join(HEAD_WEIGHTS);
+        let st_bytes = read_file(&st_path)?;
+        check_hash(dir, &manifest, HEAD_WEIGHTS, &st_bytes)?;
+
+        let spec = parse_spec(&json_path, &json_bytes)?;
+        let tensors = parse_tensors(&st_path, &st_bytes, &spec)?;
+        Ok(Self { spec, tensors, dir: dir.to_path_buf() })
+    }
+}
+
+/// Parses and validates `head.json` bytes; the schema version is checked
+/// before any other field so that a future layout gets the right error.
+pub fn parse_spec(file: &Path, bytes: &[u8]) -> Result<HeadSpec> {
+    let json = |e: serde_json::Error| Error::Json { file: file.to_path_buf(), message: e.to_string() };
+    let value: serde_json::Value = serde_json::from_slice(bytes).map_err(json)?;
+    let version = value.get("schema_version").and_then(serde_json::Value::as_u64).ok_or_else(|| {
+        Error::InvalidField {
+            file: file.to_path_buf(),
+            field: "schema_version".into(),
+            message: "missing or not a non-negative integer".into(),
+        }
+    })?;
+    if version != SCHEMA_VERSION {
+        return Err(Error::SchemaVersion { file: file.to_path_buf(), found: version, supported: SCHEMA_VERSION });
+    }
+    let spec: HeadSpec = serde_json::from_value(value).map_err(json)?;
+    spec.validate(file)?;
+    Ok(spec)
+}
+
+fn parse_tensors(file: &Path, bytes: &[u8], spec: &HeadSpec) -> Result<BTreeMap<String, Vec<f32>>> {
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| Error::Safetensors { file: file.to_path_buf(), message: e.to_string() })?;
+    let expected = spec.tensor_shapes();
+    for name in st.names() {
+        if !expected.iter().any(|(n, _)| n == name) {
+            return Err(Error::UnexpectedTensor { file: file.to_path_buf(), tensor: name.to_string() });
+        }
+    }
+    let mut out = BTreeMap::new();
+    for (name, shape) in expected {
+        let view = st
+            .tensor(&name)
+            .map_err(|_| Error::MissingTensor { file: file.to_path_buf(), tensor: name.clone() })?;
+        if view.dtype() != Dtype::F32 {
+            return Err(Error::DtypeMismatch {
+                file: file.to_path_buf(),
+                tensor: name,
+                expected: "F32".into(),
+                found: format!("{:?}", view.dtype()),
+            });
+        }
+        if view.shape() != shape.as_slice() {
+            return Err(Error::ShapeMismatch {
+                file: file.to_path_buf(),
+                tensor: name,
+                expected: shape,
+                found: view.shape().to_vec(),
+            });
+        }
+        let values: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        if let Some(index) = values.iter().position(|x| !x.is_finite()) {
+            return Err(Error::NonFiniteWeight { file: file.to_path_buf(), tensor: name, index });
+        }
+        out.insert(name, values);
+    }
+    Ok(out)
+}

@@ -1,0 +1,136 @@
+//! The one error type of the crate.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong when loading a bundle's head or running it.
+///
+/// Every bundle variant names the file, and where it applies the tensor or
+/// field, so that a refused bundle says exactly what to fix.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A bundle file could not be read (missing, unreadable).
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// The file that could not be read.
+        file: PathBuf,
+        /// The underlying I/O error.
+        source: std::io::Error,
+    },
+    /// A JSON file is not valid JSON or lacks a required field.
+    #[error("{file}: invalid JSON: {message}")]
+    Json {
+        /// The JSON file.
+        file: PathBuf,
+        /// What the parser reported, including the field where known.
+        message: String,
+    },
+    /// `head.json` carries a schema version this build does not understand.
+    #[error("{file}: unknown schema_version {found} (this build reads {supported})")]
+    SchemaVersion {
+        /// The `head.json` file.
+        file: PathBuf,
+        /// The version found in the file.
+        found: u64,
+        /// The version this build reads.
+        supported: u64,
+    },
+    /// A field of `head.json` holds a value the head cannot use.
+    #[error("{file}: field `{field}`: {message}")]
+    InvalidField {
+        /// The `head.json` file.
+        file: PathBuf,
+        /// The offending field.
+        field: String,
+        /// Why the value is refused.
+        message: String,
+    },
+    /// The safetensors file is truncated or its header is malformed.
+    #[error("{file}: malformed or truncated safetensors file: {message}")]
+    Safetensors {
+        /// The `.safetensors` file.
+        file: PathBuf,
+        /// What the safetensors parser reported.
+        message: String,
+    },
+    /// A tensor the head needs is absent from the safetensors file.
+    #[error("{file}: missing tensor `{tensor}`")]
+    MissingTensor {
+        /// The `.safetensors` file.
+        file: PathBuf,
+        /// The tensor name.
+        tensor: String,
+    },
+    /// The safetensors file holds a tensor the head does not know.
+    #[error("{file}: unexpected tensor `{tensor}` (not part of this head layout)")]
+    UnexpectedTensor {
+        /// The `.safetensors` file.
+        file: PathBuf,
+        /// The tensor name.
+        tensor: String,
+    },
+    /// A tensor has the wrong shape for the layout in `head.json`.
+    #[error("{file}: tensor `{tensor}` has shape {found:?}, expected {expected:?}")]
+    ShapeMismatch {
+        /// The `.safetensors` file.
+        file: PathBuf,
+        /// The tensor name.
+        tensor: String,
+        /// The shape `head.json` implies.
+        expected: Vec<usize>,
+        /// The shape stored in the file.
+        found: Vec<usize>,
+    },
+    /// A tensor is not stored as little-endian f32.
+    #[error("{file}: tensor `{tensor}` has dtype {found}, expected {expected}")]
+    DtypeMismatch {
+        /// The `.safetensors` file.
+        file: PathBuf,
+        /// The tensor name.
+        tensor: String,
+        /// The dtype the head needs.
+        expected: String,
+        /// The dtype stored in the file.
+        found: String,
+    },
+    /// A weight is NaN or infinite.
+    #[error("{file}: tensor `{tensor}` has a non-finite value at flat index {index}")]
+    NonFiniteWeight {
+        /// The `.safetensors` file.
+        file: PathBuf,
+        /// The tensor name.
+        tensor: String,
+        /// Flat (row-major) index of the first non-finite value.
+        index: usize,
+    },
+    /// A file's sha256 differs from the one recorded in `manifest.json`.
+    #[error("{file}: sha256 {found} does not match manifest.json ({expected})")]
+    HashMismatch {
+        /// The file whose hash differs.
+        file: PathBuf,
+        /// The hash recorded in the manifest.
+        expected: String,
+        /// The hash of the file on disk.
+        found: String,
+    },
+    /// An input array passed to the head has the wrong length or shape.
+    #[error("input `{name}`: expected {expected}, found {found}")]
+    InputShape {
+        /// The argument name.
+        name: &'static str,
+        /// The expected shape, in words.
+        expected: String,
+        /// What was passed.
+        found: String,
+    },
+    /// An input array holds NaN or infinity.
+    #[error("input `{name}` has a non-finite value at flat index {index}")]
+    NonFiniteInput {
+        /// The argument name.
+        name: &'static str,
+        /// Flat index of the first non-finite value.
+        index: usize,
+    },
+}
+
+/// Result alias of the crate.
+pub type Result<T> = std::result::Result<T, Error>;

@@ -1,0 +1,262 @@
+//! The outcome head p_psi(y | z, a) and its batched forward pass.
+//!
+//! Layout (paper, "Corpus, Architecture, and Training"):
+//!
+//! ```text
+//! x     = (a - action_mean) / action_std                  per candidate
+//! e     = silu(A_L ... silu(A_1 x + a_1) ... + a_L)        action MLP, per candidate
+//! gamma = 1 + W_g z + b_g,  beta = W_b z + b_b             FiLM, per latent sample
+//! h_0   = gamma * e + beta                                 per (z, a) pair
+//! h_i   = silu(T_i h_{i-1} + t_i)                          trunk
+//! out   = W_o h_L + b_o                                    6 outputs (DESIGN §3)
+//! ```
+//!
+//! [`Head::forward`] evaluates the K x N_a cross product: FiLM parameters once
+//! per z, the action embedding once per a, and the trunk as one matrix product
+//! per layer over all K * N_a pairs (faer, sequential), so the hot path has no
+//! per-pair allocation; buffers live in a reusable [`Scratch`].
+
+use std::path::Path;
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use crate::bundle::{HeadBundle, HeadSpec, N_OUTPUTS};
+use crate::error::{Error, Result};
+use crate::kernels;
+
+/// One affine layer, `y = W x + b`, with `W` stored row-major (out x in).
+#[derive(Debug, Clone)]
+struct Dense {
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+    n_in: usize,
+    n_out: usize,
+}
+
+impl Dense {
+    fn take(bundle: &mut HeadBundle, prefix: &str, n_in: usize, n_out: usize) -> Result<Self> {
+        let mut get = |suffix: &str| {
+            let name = format!("{prefix}.{suffix}");
+            bundle.tensors.remove(&name).ok_or_else(|| Error::MissingTensor {
+                file: bundle.dir.join(crate::bundle::HEAD_WEIGHTS),
+                tensor: name,
+            })
+        };
+        Ok(Self { weight: get("weight")?, bias: get("bias")?, n_in, n_out })
+    }
+
+    /// `y = x W^T` for `rows` row-major inputs, then bias (and SiLU).
+    fn apply(&self, x: &[f32], rows: usize, y: &mut [f32], silu: bool) {
+        let x = &x[..rows * self.n_in];
+        let y = &mut y[..rows * self.n_out];
+        let lhs = MatRef::from_row_major_slice(x, rows, self.n_in);
+        // W is out x in row-major, which is W^T (in x out) column-major.
+        let rhs = MatRef::from_column_major_slice(&self.weight, self.n_in, self.n_out);
+        let dst = MatMut::from_row_major_slice_mut(y, rows, self.n_out);
+        matmul(dst, Accum::Replace, lhs, rhs, 1.0_f32, Par::Seq);
+        if silu {
+            kernels::bias_silu(y, &self.bias);
+        } else {
+            kernels::add_bias(y, &self.bias);
+        }
+    }
+}
+
+/// Reusable buffers of [`Head::forward`]; they grow to the largest batch
+/// seen and are never shrunk, so repeated calls do not allocate.
+#[derive(Debug, Default, Clone)]
+pub struct Scratch {
+    norm: Vec<f32>,
+    emb: [Vec<f32>; 2],
+    gamma: Vec<f32>,
+    beta: Vec<f32>,
+    pairs: [Vec<f32>; 2],
+}
+
+fn grow(buf: &mut Vec<f32>, len: usize) {
+    if buf.len() < len {
+        buf.resize(len, 0.0);
+    }
+}
+
+/// A loaded outcome head.
+#[derive(Debug, Clone)]
+pub struct Head {
+    spec: HeadSpec,
+    action: Vec<Dense>,
+    gamma: Dense,
+    beta: Dense,
+    trunk: Vec<Dense>,
+    out: Dense,
+}
+
+impl Head {
+    /// Loads and validates the head of the bundle folder `dir`.
+    pub fn load(dir: impl AsRef<Path>) -> Result<Self> {
+        Self::from_bundle(HeadBundle::read(dir.as_ref())?)
+    }
+
+    /// Builds the head from an already validated bundle.
+    pub fn from_bundle(mut bundle: HeadBundle) -> Result<Self> {
+        let spec = bundle.spec.clone();
+        let mut n_in = spec.action_dim;
+        let mut action = Vec::new();
+        for (i, &w) in spec.action_layers.iter().enumerate() {
+            action.push(Dense::take(&mut bundle, &format!("action.{i}"), n_in, w)?);
+            n_in = w;
+        }
+        let gamma = Dense::take(&mut bundle, "film.gamma", spec.latent_dim, n_in)?;
+        let beta = Dense::take(&mut bundle, "film.beta", spec.latent_dim, n_in)?;
+        let mut trunk = Vec::new();
+        for (i, &w) in spec.trunk_layers.iter().enumerate() {
+            trunk.push(Dense::take(&mut bundle, &format!("trunk.{i}"), n_in, w)?);
+            n_in = w;
+        }
+        let out = Dense::take(&mut bundle, "out", n_in, N_OUTPUTS)?;
+        Ok(Self { spec, action, gamma, beta, trunk, out })
+    }
+
+    /// The layout read from `head.json`.
+    pub fn spec(&self) -> &HeadSpec {
+        &self.spec
+    }
+
+    /// Latent dimension d.
+    pub fn latent_dim(&self) -> usize {
+        self.spec.latent_dim
+    }
+
+    /// Number of weights (for the parameter count printed by tools).
+    pub fn n_parameters(&self) -> usize {
+        let count = |d: &Dense| d.weight.len() + d.bias.len();
+        self.action.iter().map(count).sum::<usize>()
+            + count(&self.gamma)
+            + count(&self.beta)
+            + self.trunk.iter().map(count).sum::<usize>()
+            + count(&self.out)
+    }
+
+    /// Multiply-adds of one [`Head::forward`] call over `k` x `n_a` pairs,
+    /// counted as 2 flops each (the figure the benchmark reports).
+    pub fn flops(&self, k: usize, n_a: usize) -> f64 {
+        let macs = |d: &Dense| (d.n_in * d.n_out) as f64;
+        let per_a: f64 = self.action.iter().map(macs).sum();
+        let per_z = macs(&self.gamma) + macs(&self.beta);
+        let per_pair: f64 = self.trunk.iter().map(macs).sum::<f64>() + macs(&self.out);
+        2.0 * (per_a * n_a as f64 + per_z * k as f64 + per_pair * (k * n_a) as f64)
+    }
+
+    /// Checks the shapes and finiteness of forward inputs.
+    fn check_inputs(&self, z: &[f32], k: usize, actions: &[f32], n_a: usize) -> Result<()> {
+        let d = self.spec.latent_dim;
+        let a_dim = self.spec.action_dim;
+        if z.len() != k * d {
+            return Err(Error::InputShape {
+                name: "z",
+                expected: format!("{k} x {d} = {} values", k * d),
+                found: format!("{} values", z.len()),
+            });
+        }
+        if actions.len() != n_a * a_dim {
+            return Err(Error::InputShape {
+                name: "actions",
+                expected: format!("{n_a} x {a_dim} = {} values", n_a * a_dim),
+                found: format!("{} values", actions.len()),
+            });
+        }
+        for (name, v) in [("z", z), ("actions", actions)] {
+            if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+                return Err(Error::NonFiniteInput { name, index });
+            }
+        }
+        Ok(())
+    }
+
+    /// Evaluates the head on every pair of `k` latent samples `z` (row-major
+    /// k x d) and `n_a` candidate actions (row-major n_a x 7).
+    ///
+    /// `out` receives k x n_a x 6 values: row `kk * n_a + j` holds the six
+    /// outputs of DESIGN §3 for sample `kk` and action `j`.
+    pub fn forward(
+        &self,
+        z: &[f32],
+        k: usize,
+        actions: &[f32],
+        n_a: usize,
+        out: &mut [f32],
+        scratch: &mut Scratch,
+    ) -> Result<()> {
+        self.check_inputs(z, k, actions, n_a)?;
+        if out.len() != k * n_a * N_OUTPUTS {
+            return Err(Error::InputShape {
+                name: "out",
+                expected: format!("{k} x {n_a} x {N_OUTPUTS} values"),
+                found: format!("{} values", out.len()),
+            });
+        }
+        if k == 0 || n_a == 0 {
+            return Ok(());
+        }
+        let a_dim = self.spec.action_dim;
+        let widest = |layers: &[Dense]| layers.iter().map(|l| l.n_out).max().unwrap_or(0);
+        let emb_width = self.gamma.n_out;
+
+        // Action MLP, once per candidate.
+        grow(&mut scratch.norm, n_a * a_dim);
+        for (dst, src) in scratch.norm.chunks_exact_mut(a_dim).zip(actions.chunks_exact(a_dim)) {
+            for c in 0..a_dim {
+                dst[c] = (src[c] - self.spec.action_mean[c]) / self.spec.action_std[c];
+            }
+        }
+        let w = widest(&self.action);
+        grow(&mut scratch.emb[0], n_a * w);
+        grow(&mut scratch.emb[1], n_a * w);
+        let [e0, e1] = &mut scratch.emb;
+        let mut emb: &mut Vec<f32> = e0;
+        let mut spare: &mut Vec<f32> = e1;
+        self.action[0].apply(&scratch.norm, n_a, emb, true);
+        for layer in &self.action[1..] {
+            layer.apply(emb, n_a, spare, true);
+            std::mem::swap(&mut emb, &mut spare);
+        }
+
+        // FiLM parameters, once per latent sample.
+        grow(&mut scratch.gamma, k * emb_width);
+        grow(&mut scratch.beta, k * emb_width);
+        self.gamma.apply(z, k, &mut scratch.gamma, false);
+        for g in &mut scratch.gamma[..k * emb_width] {
+            *g += 1.0;
+        }
+        self.beta.apply(z, k, &mut scratch.beta, false);
+
+        // Trunk over all pairs.
+        let pairs = k * n_a;
+        let w = widest(&self.trunk).max(emb_width);
+        grow(&mut scratch.pairs[0], pairs * w);
+        grow(&mut scratch.pairs[1], pairs * w);
+        let [p0, p1] = &mut scratch.pairs;
+        let mut h: &mut Vec<f32> = p0;
+        let mut spare: &mut Vec<f32> = p1;
+        kernels::film(
+            &scratch.gamma[..k * emb_width],
+            &scratch.beta[..k * emb_width],
+            &emb[..n_a * emb_width],
+            emb_width,
+            &mut h[..pairs * emb_width],
+        );
+        for layer in &self.trunk {
+            layer.apply(h, pairs, spare, true);
+            std::mem::swap(&mut h, &mut spare);
+        }
+        self.out.apply(h, pairs, out, false);
+        Ok(())
+    }
+
+    /// [`Head::forward`] into a new vector with its own scratch.
+    pub fn forward_vec(&self, z: &[f32], k: usize, actions: &[f32], n_a: usize) -> Result<Vec<f32>> {
+        let mut out = vec![0.0; k * n_a * N_OUTPUTS];
+        self.forward(z, k, actions, n_a, &mut out, &mut Scratch::default())?;
+        Ok(out)
+    }
+}

@@ -1,0 +1,13 @@
+#![doc = include_str!("../README.md")]
+#![deny(missing_docs)]
+
+pub mod bundle;
+pub mod error;
+pub mod head;
+mod kernels;
+pub mod mixture;
+
+pub use bundle::{HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
+pub use error::{Error, Result};
+pub use head::{Head, Scratch};
+pub use mixture::{LogLik, Mixture, Outcome, d_marg, d_post, rng_for, sample_latents, success_moments};

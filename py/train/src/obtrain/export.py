@@ -1,0 +1,124 @@
+"""Bundle export: ``head.safetensors`` + ``head.json`` + ``manifest.json`` (DESIGN §3).
+
+The Rust crate ``outcome-head`` refuses a bundle whose hashes, schema version,
+tensor names, shapes or dtypes do not match what is written here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import save_file
+
+from obtrain.config import HEAD_SCHEMA_VERSION, OUTPUT_NAMES, HeadConfig
+from obtrain.head import OutcomeHead
+
+MANIFEST = "manifest.json"
+
+
+def _exact_floats(t: torch.Tensor) -> list[float]:
+    # float(np.float32) is the exact double of the f32 value: the Rust loader
+    # parses it as f64 and rounds back to the same f32.
+    return [float(v) for v in t.detach().cpu().numpy().astype(np.float32)]
+
+
+def head_spec(model: OutcomeHead, config_hash: str) -> dict[str, Any]:
+    c = model.config
+    return {
+        "schema_version": HEAD_SCHEMA_VERSION,
+        "latent_dim": c.latent_dim,
+        "action_dim": c.action_dim,
+        "hidden": c.hidden,
+        "action_layers": list(c.action_layers),
+        "trunk_layers": list(c.trunk_layers),
+        "activation": c.activation,
+        "action_mean": _exact_floats(model.action_mean),
+        "action_std": _exact_floats(model.action_std),
+        "outputs": list(OUTPUT_NAMES),
+        "config_hash": config_hash,
+    }
+
+
+def head_tensors(model: OutcomeHead) -> dict[str, torch.Tensor]:
+    """The head's weights by the names the Rust crate expects (buffers excluded)."""
+    return {
+        name: p.detach().to(torch.float32).cpu().contiguous() for name, p in model.named_parameters()
+    }
+
+
+def sha256_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def write_manifest(out_dir: Path, dataset_manifest_hash: str | None = None) -> dict[str, Any]:
+    """Hashes every file of the bundle folder (except the manifest) into ``manifest.json``."""
+    files = {
+        p.name: sha256_file(p) for p in sorted(out_dir.iterdir()) if p.is_file() and p.name != MANIFEST
+    }
+    manifest = {"files": files, "dataset_manifest_hash": dataset_manifest_hash, "git_commit": git_commit()}
+    (out_dir / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return manifest
+
+
+def export_head(
+    model: OutcomeHead, out_dir: Path, config_hash: str, dataset_manifest_hash: str | None = None
+) -> Path:
+    """Writes the head files and refreshes the bundle manifest; returns ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_file(head_tensors(model), str(out_dir / "head.safetensors"))
+    spec = head_spec(model, config_hash)
+    (out_dir / "head.json").write_text(json.dumps(spec, indent=2) + "\n")
+    write_manifest(out_dir, dataset_manifest_hash)
+    return out_dir
+
+
+def fresh_head(config: HeadConfig, seed: int, randomise_normalisation: bool = True) -> OutcomeHead:
+    """A seeded, untrained head (for tests and golden vectors).
+
+    With ``randomise_normalisation`` the action mean/std are drawn too, so that
+    tests exercise the normalisation rather than the identity.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    model = OutcomeHead(config)
+    if randomise_normalisation:
+        mean = torch.randn(config.action_dim, generator=gen) * 0.1
+        std = torch.rand(config.action_dim, generator=gen) * 0.5 + 0.1
+        model.set_action_normalisation(mean, std)
+    return model
+
+
+def load_checkpoint(path: Path) -> tuple[OutcomeHead, str]:
+    """Loads a training checkpoint (``{"head_config", "head_state", "config_hash"}``)."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    for key in ("head_config", "head_state"):
+        if key not in ckpt:
+            raise ValueError(f"{path}: checkpoint lacks {key!r}")
+    cfg = ckpt["head_config"]
+    config = HeadConfig(
+        latent_dim=cfg["latent_dim"],
+        action_dim=cfg["action_dim"],
+        hidden=cfg["hidden"],
+        action_layers=tuple(cfg["action_layers"]),
+        trunk_layers=tuple(cfg["trunk_layers"]),
+        activation=cfg["activation"],
+    )
+    model = OutcomeHead(config)
+    model.load_state_dict(ckpt["head_state"])
+    return model, str(ckpt.get("config_hash", ""))
