@@ -86,8 +86,8 @@ pub fn min_calibration_size(alpha: f64) -> Result<u64> {
     if p >= 128 {
         return Ok(u64::MAX);
     }
-    // smallest N = n + 1 with N m >= 2^p is ceil(2^p / m); 2^p + m < 2^128.
-    let big_n = ((1_u128 << p) + m - 1) / m;
+    // smallest N = n + 1 with N m >= 2^p is ceil(2^p / m).
+    let big_n = (1_u128 << p).div_ceil(m);
     Ok(u64::try_from(big_n - 1).unwrap_or(u64::MAX))
 }
 

@@ -89,7 +89,7 @@ impl<'a> Scenes<'a> {
                 found: success.len(),
             });
         }
-        if s.len() % n_cand != 0 {
+        if !s.len().is_multiple_of(n_cand) {
             return Err(Error::ShapeMismatch {
                 what: "s (a whole number of scenes)",
                 expected: (s.len() / n_cand + 1) * n_cand,
