@@ -1,0 +1,158 @@
+//! The parallel-jaw gripper, read from the config file shared with py/sim
+//! (`configs/gripper.toml`).
+
+use crate::error::Error;
+use std::path::{Path, PathBuf};
+
+/// Geometry, force bound and contact model of the parallel-jaw gripper.
+///
+/// Frame conventions are those of [`crate::state`]: `x` closing axis, `y` pad
+/// width, `z` approach.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GripperConfig {
+    /// Human-readable name.
+    pub name: String,
+    /// Largest opening between the pad surfaces, metres.
+    pub max_opening_m: f64,
+    /// Pad half-size along the gripper `y` axis, metres.
+    pub pad_half_width_m: f64,
+    /// Pad half-size along the gripper `z` axis, metres.
+    pub pad_half_height_m: f64,
+    /// Distance along `z` from the pad centre back to the palm face, metres.
+    pub jaw_depth_m: f64,
+    /// Finger and palm thickness, metres.
+    pub finger_thickness_m: f64,
+    /// Bound on the total normal force of the jaws, newtons.
+    pub max_grip_force_n: f64,
+    /// Rays per pad along `y`.
+    pub patch_rows: usize,
+    /// Rays per pad along `z`.
+    pub patch_cols: usize,
+    /// Linear pad compliance depth, metres.
+    pub pad_compliance_m: f64,
+    /// Lift height of the simulated lift, metres (scale of the slip estimate).
+    pub lift_height_m: f64,
+    /// Gravitational acceleration, m/s^2 (gravity acts along world `-z`).
+    pub gravity_m_s2: f64,
+}
+
+/// Largest patch grid side accepted from a config.
+pub const MAX_PATCH_SIDE: usize = 16;
+
+impl GripperConfig {
+    /// Reads and validates a gripper config file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, Error> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| Error::ConfigRead {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates config text; `file` names it in errors.
+    pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Self, Error> {
+        let file = file.as_ref().to_path_buf();
+        let table: toml::Table =
+            text.parse()
+                .map_err(|e: toml::de::Error| Error::InvalidConfig {
+                    file: file.clone(),
+                    field: String::from("<document>"),
+                    reason: e.to_string(),
+                })?;
+        let r = Reader { file, table };
+        let cfg = Self {
+            name: r.string("gripper", "name")?,
+            max_opening_m: r.positive("gripper", "max_opening_m")?,
+            pad_half_width_m: r.positive("gripper", "pad_half_width_m")?,
+            pad_half_height_m: r.positive("gripper", "pad_half_height_m")?,
+            jaw_depth_m: r.positive("gripper", "jaw_depth_m")?,
+            finger_thickness_m: r.positive("gripper", "finger_thickness_m")?,
+            max_grip_force_n: r.positive("gripper", "max_grip_force_n")?,
+            patch_rows: r.count("contact", "patch_rows")?,
+            patch_cols: r.count("contact", "patch_cols")?,
+            pad_compliance_m: r.positive("contact", "pad_compliance_m")?,
+            lift_height_m: r.positive("lift", "lift_height_m")?,
+            gravity_m_s2: r.positive("lift", "gravity_m_s2")?,
+        };
+        if cfg.jaw_depth_m < cfg.pad_half_height_m {
+            return Err(r.invalid(
+                "gripper",
+                "jaw_depth_m",
+                format!(
+                    "must be at least pad_half_height_m ({}), got {}",
+                    cfg.pad_half_height_m, cfg.jaw_depth_m
+                ),
+            ));
+        }
+        Ok(cfg)
+    }
+
+    /// The config file of this repository, `configs/gripper.toml`, found from
+    /// this crate's manifest directory at build time.
+    pub fn repository_default_path() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/gripper.toml")
+    }
+}
+
+struct Reader {
+    file: PathBuf,
+    table: toml::Table,
+}
+
+impl Reader {
+    fn invalid(&self, section: &str, key: &str, reason: String) -> Error {
+        Error::InvalidConfig {
+            file: self.file.clone(),
+            field: format!("{section}.{key}"),
+            reason,
+        }
+    }
+
+    fn value(&self, section: &str, key: &str) -> Result<&toml::Value, Error> {
+        let sec = self
+            .table
+            .get(section)
+            .and_then(|v| v.as_table())
+            .ok_or_else(|| self.invalid(section, key, format!("missing table [{section}]")))?;
+        sec.get(key)
+            .ok_or_else(|| self.invalid(section, key, String::from("missing")))
+    }
+
+    fn string(&self, section: &str, key: &str) -> Result<String, Error> {
+        match self.value(section, key)? {
+            toml::Value::String(s) => Ok(s.clone()),
+            other => Err(self.invalid(section, key, format!("expected a string, got {other}"))),
+        }
+    }
+
+    fn positive(&self, section: &str, key: &str) -> Result<f64, Error> {
+        let v = match self.value(section, key)? {
+            toml::Value::Float(f) => *f,
+            toml::Value::Integer(i) => *i as f64,
+            other => {
+                return Err(self.invalid(section, key, format!("expected a number, got {other}")));
+            }
+        };
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.invalid(
+                section,
+                key,
+                format!("must be positive and finite, got {v}"),
+            ))
+        }
+    }
+
+    fn count(&self, section: &str, key: &str) -> Result<usize, Error> {
+        match self.value(section, key)? {
+            toml::Value::Integer(i) if (1..=MAX_PATCH_SIDE as i64).contains(i) => Ok(*i as usize),
+            other => Err(self.invalid(
+                section,
+                key,
+                format!("expected an integer in 1..={MAX_PATCH_SIDE}, got {other}"),
+            )),
+        }
+    }
+}
