@@ -2,6 +2,8 @@
 //! deployment size: K = 32 samples, N_a = 8 candidates, d = 64, on the
 //! committed golden bundle `tests/vectors/head/d64-default`.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::hint::black_box;
 use std::path::PathBuf;
 

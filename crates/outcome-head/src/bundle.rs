@@ -27,14 +27,8 @@ pub const MANIFEST: &str = "manifest.json";
 /// Number of head outputs per (z, a) pair.
 pub const N_OUTPUTS: usize = 6;
 /// The head outputs, in storage order (DESIGN §3, paper Eq. headfactor).
-pub const OUTPUT_NAMES: [&str; N_OUTPUTS] = [
-    "success_logit",
-    "margin_mean",
-    "margin_log_std",
-    "slip_zero_logit",
-    "slip_log_mean",
-    "slip_log_std",
-];
+pub const OUTPUT_NAMES: [&str; N_OUTPUTS] =
+    ["success_logit", "margin_mean", "margin_log_std", "slip_zero_logit", "slip_log_mean", "slip_log_std"];
 
 /// The content of `head.json`: the layout of the outcome head.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -213,13 +207,12 @@ impl HeadBundle {
 pub fn parse_spec(file: &Path, bytes: &[u8]) -> Result<HeadSpec> {
     let json = |e: serde_json::Error| Error::Json { file: file.to_path_buf(), message: e.to_string() };
     let value: serde_json::Value = serde_json::from_slice(bytes).map_err(json)?;
-    let version = value.get("schema_version").and_then(serde_json::Value::as_u64).ok_or_else(|| {
-        Error::InvalidField {
+    let version =
+        value.get("schema_version").and_then(serde_json::Value::as_u64).ok_or_else(|| Error::InvalidField {
             file: file.to_path_buf(),
             field: "schema_version".into(),
             message: "missing or not a non-negative integer".into(),
-        }
-    })?;
+        })?;
     if version != SCHEMA_VERSION {
         return Err(Error::SchemaVersion { file: file.to_path_buf(), found: version, supported: SCHEMA_VERSION });
     }
@@ -239,9 +232,8 @@ fn parse_tensors(file: &Path, bytes: &[u8], spec: &HeadSpec) -> Result<BTreeMap<
     }
     let mut out = BTreeMap::new();
     for (name, shape) in expected {
-        let view = st
-            .tensor(&name)
-            .map_err(|_| Error::MissingTensor { file: file.to_path_buf(), tensor: name.clone() })?;
+        let view =
+            st.tensor(&name).map_err(|_| Error::MissingTensor { file: file.to_path_buf(), tensor: name.clone() })?;
         if view.dtype() != Dtype::F32 {
             return Err(Error::DtypeMismatch {
                 file: file.to_path_buf(),
@@ -258,11 +250,8 @@ fn parse_tensors(file: &Path, bytes: &[u8], spec: &HeadSpec) -> Result<BTreeMap<
                 found: view.shape().to_vec(),
             });
         }
-        let values: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
+        let values: Vec<f32> =
+            view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         if let Some(index) = values.iter().position(|x| !x.is_finite()) {
             return Err(Error::NonFiniteWeight { file: file.to_path_buf(), tensor: name, index });
         }

@@ -29,7 +29,7 @@ fn exp_f32(x: f32) -> f32 {
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
+    p = p * r + 0.5;
     let e = p * (r * r) + r + 1.0;
     let scale = f32::from_bits(((n_int + 127) as u32) << 23);
     e * scale
@@ -124,7 +124,10 @@ mod tests {
         for i in -86_900..87_900 {
             let x = i as f32 * 1e-3;
             let rel = ((exp_f32(x) as f64) - (x as f64).exp()).abs() / (x as f64).exp();
-            if rel > worst { worst = rel; worst_x = x; }
+            if rel > worst {
+                worst = rel;
+                worst_x = x;
+            }
         }
         assert!(worst < 4.0 * f32::EPSILON as f64, "worst relative error {worst} at {worst_x}");
     }

@@ -6,6 +6,7 @@ pub mod error;
 pub mod head;
 mod kernels;
 pub mod mixture;
+pub mod peak;
 
 pub use bundle::{HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
 pub use error::{Error, Result};

@@ -224,7 +224,7 @@ impl Head {
             return Err(Error::InputShape { name: "k", expected: "at least 1 sample".into(), found: "0".into() });
         }
         let a_dim = self.spec().action_dim;
-        if actions.len() % a_dim != 0 {
+        if !actions.len().is_multiple_of(a_dim) {
             return Err(Error::InputShape {
                 name: "actions",
                 expected: format!("a multiple of {a_dim} values"),
@@ -243,7 +243,15 @@ impl Head {
     }
 
     /// [`Head::mixture_into`] with fresh buffers.
-    pub fn mixture(&self, mu: &[f32], logvar: &[f32], actions: &[f32], k: usize, seed: u64, stream: u64) -> Result<Mixture> {
+    pub fn mixture(
+        &self,
+        mu: &[f32],
+        logvar: &[f32],
+        actions: &[f32],
+        k: usize,
+        seed: u64,
+        stream: u64,
+    ) -> Result<Mixture> {
         let mut mix = Mixture::default();
         self.mixture_into(mu, logvar, actions, k, seed, stream, &mut mix, &mut Scratch::default())?;
         Ok(mix)

@@ -1,6 +1,8 @@
 //! Every way a bundle can be wrong gives its own error variant, naming the
 //! file and the tensor or field (DESIGN §3).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 mod common;
 
 use std::collections::HashMap;
@@ -16,16 +18,11 @@ fn rewrite_weights(dir: &Path, edit: impl Fn(&mut Vec<(String, Dtype, Vec<usize>
     let path = dir.join("head.safetensors");
     let bytes = fs::read(&path).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
-    let mut tensors: Vec<_> = st
-        .tensors()
-        .into_iter()
-        .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
-        .collect();
+    let mut tensors: Vec<_> =
+        st.tensors().into_iter().map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec())).collect();
     edit(&mut tensors);
-    let views: Vec<(String, TensorView<'_>)> = tensors
-        .iter()
-        .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
-        .collect();
+    let views: Vec<(String, TensorView<'_>)> =
+        tensors.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
     let out = safetensors::serialize(views, None::<HashMap<String, String>>).unwrap();
     fs::write(&path, out).unwrap();
     common::rehash(dir, "head.safetensors");
@@ -158,5 +155,8 @@ fn bad_inputs_are_typed_errors() {
     let mut z = vec![0.0; 16];
     z[4] = f32::INFINITY;
     assert!(matches!(head.forward_vec(&z, 1, &[0.0; 7], 1), Err(Error::NonFiniteInput { name: "z", index: 4 })));
-    assert!(matches!(head.mixture(&[0.0; 16], &[0.0; 15], &[0.0; 7], 4, 1, 1), Err(Error::InputShape { name: "logvar", .. })));
+    assert!(matches!(
+        head.mixture(&[0.0; 16], &[0.0; 15], &[0.0; 7], 4, 1, 1),
+        Err(Error::InputShape { name: "logvar", .. })
+    ));
 }

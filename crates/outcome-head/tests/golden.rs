@@ -1,6 +1,8 @@
 //! The Rust head against PyTorch's golden outputs (tests/vectors/head/),
 //! within 1e-5 absolute on all six outputs, and s, v from the same z.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 mod common;
 
 use outcome_head::{Head, N_OUTPUTS, success_moments};

@@ -1,7 +1,7 @@
 //! Shared helpers of the integration tests: golden bundle paths and
 //! scratch copies of bundles that a test may corrupt.
 
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
 use std::fs;

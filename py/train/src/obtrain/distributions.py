@@ -40,7 +40,9 @@ def log_lik_slip(
     return torch.where(is_zero, zero, positive)
 
 
-def log_lik(out: torch.Tensor, success: torch.Tensor, margin: torch.Tensor, slip: torch.Tensor) -> torch.Tensor:
+def log_lik(
+    out: torch.Tensor, success: torch.Tensor, margin: torch.Tensor, slip: torch.Tensor
+) -> torch.Tensor:
     """Per-factor log-likelihoods, stacked on a last axis of 3 (success, margin, slip)."""
     return torch.stack(
         [

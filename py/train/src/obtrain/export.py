@@ -47,9 +47,7 @@ def head_spec(model: OutcomeHead, config_hash: str) -> dict[str, Any]:
 
 def head_tensors(model: OutcomeHead) -> dict[str, torch.Tensor]:
     """The head's weights by the names the Rust crate expects (buffers excluded)."""
-    return {
-        name: p.detach().to(torch.float32).cpu().contiguous() for name, p in model.named_parameters()
-    }
+    return {name: p.detach().to(torch.float32).cpu().contiguous() for name, p in model.named_parameters()}
 
 
 def sha256_file(path: Path) -> str:
@@ -68,9 +66,7 @@ def git_commit() -> str | None:
 
 def write_manifest(out_dir: Path, dataset_manifest_hash: str | None = None) -> dict[str, Any]:
     """Hashes every file of the bundle folder (except the manifest) into ``manifest.json``."""
-    files = {
-        p.name: sha256_file(p) for p in sorted(out_dir.iterdir()) if p.is_file() and p.name != MANIFEST
-    }
+    files = {p.name: sha256_file(p) for p in sorted(out_dir.iterdir()) if p.is_file() and p.name != MANIFEST}
     manifest = {"files": files, "dataset_manifest_hash": dataset_manifest_hash, "git_commit": git_commit()}
     (out_dir / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return manifest

@@ -39,6 +39,9 @@ class OutcomeHead(nn.Module):
     export writes them to ``head.json``.
     """
 
+    action_mean: torch.Tensor
+    action_std: torch.Tensor
+
     def __init__(self, config: HeadConfig | None = None) -> None:
         super().__init__()
         self.config = config or HeadConfig()

@@ -1,0 +1,82 @@
+# outcome-bottleneck: set-up, lint and tests from a fresh clone.
+#
+#   make test    set up everything a fresh machine lacks, lint, cargo test, pytest
+#   make lint    rustfmt, clippy -D warnings, ruff, mypy
+#   make bench   the benchmarks that print JSON lines (bench/*.py) and criterion
+#
+# Nothing is installed by hand: `make` creates .venv (torch included, about
+# 5.5 GB, installed once and reused), installs the Debian packages that headless
+# MuJoCo rendering needs, builds the Rust crates and installs the bindings.
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export PYTHONHASHSEED := 0
+
+APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
+PY_SOURCES := py/train/src py/sim/src crates/python/python tests bench
+DEPS_STAMP := $(VENV)/.deps-stamp
+PKGS_STAMP := $(VENV)/.pkgs-stamp
+
+.PHONY: all setup apt venv bindings packages lint fmt test test-rust test-py bench clean
+
+all: test
+
+setup: apt venv packages bindings
+
+apt:
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q $$missing; \
+	fi
+
+venv: $(DEPS_STAMP)
+
+$(DEPS_STAMP): requirements-dev.txt
+	@[ -x $(PY) ] || python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -r requirements-dev.txt
+	@touch $@
+
+packages: $(PKGS_STAMP)
+
+$(PKGS_STAMP): $(DEPS_STAMP) py/train/pyproject.toml py/sim/pyproject.toml
+	$(PIP) install -q --no-deps --no-build-isolation -e py/train -e py/sim
+	@touch $@
+
+# The bindings are rebuilt every time (cargo makes it incremental).
+bindings: $(DEPS_STAMP)
+	$(PIP) install -q --no-deps --no-build-isolation --force-reinstall ./crates/python
+
+fmt:
+	cargo fmt --all
+	$(VENV)/bin/ruff format $(PY_SOURCES)
+
+lint: $(DEPS_STAMP)
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets -- -D warnings
+	$(VENV)/bin/ruff check $(PY_SOURCES)
+	$(VENV)/bin/mypy
+
+test-rust:
+	cargo test --workspace
+
+test-py: setup
+	$(PY) -m pytest
+
+test: setup lint test-rust test-py
+
+bench: setup
+	$(PY) bench/head_vs_torch.py
+	cargo bench -p outcome-head --bench head
+
+clean:
+	cargo clean
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

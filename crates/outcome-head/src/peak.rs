@@ -1,0 +1,73 @@
+//! A measured single-core f32 FMA peak, the denominator of the benchmark's
+//! `peak_fraction`.
+//!
+//! The peak is measured, not computed from a nominal clock (turbo makes the
+//! nominal figure wrong): a register-resident loop of 12 independent
+//! accumulators, each a vector fused multiply-add per iteration (AVX-512 when
+//! the CPU reports it, else AVX2 + FMA), so that no load, store or dependency
+//! limits it. Flops = iterations x 12 x lanes x 2. Best of several timed runs.
+
+use std::time::Instant;
+
+/// Measured f32 FMA throughput of one core in GFLOP/s, and the vector width
+/// (lanes) used; `None` on CPUs without AVX2 + FMA.
+pub fn fma_peak_gflops() -> Option<(f64, usize)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: avx512f is reported by the CPU.
+            return Some((best(|n| unsafe { x86::fma512(n) }, 16), 16));
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: avx2 and fma are reported by the CPU.
+            return Some((best(|n| unsafe { x86::fma256(n) }, 8), 8));
+        }
+    }
+    None
+}
+
+fn best(run: impl Fn(u64) -> f32, lanes: usize) -> f64 {
+    let iters: u64 = 20_000_000;
+    let mut best = 0.0_f64;
+    let mut sink = 0.0_f32;
+    for _ in 0..5 {
+        let t = Instant::now();
+        sink += run(iters);
+        let secs = t.elapsed().as_secs_f64();
+        best = best.max((iters * 12 * lanes as u64 * 2) as f64 / secs / 1e9);
+    }
+    std::hint::black_box(sink);
+    best
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    macro_rules! fma_loop {
+        ($name:ident, $feat:literal, $t:ty, $set1:ident, $fmadd:ident, $add:ident, $store:ident, $lanes:expr) => {
+            #[target_feature(enable = $feat)]
+            pub unsafe fn $name(iters: u64) -> f32 {
+                let a = $set1(0.999_999);
+                let b = $set1(1e-7);
+                let mut acc: [$t; 12] = [$set1(1.0); 12];
+                for _ in 0..iters {
+                    for x in acc.iter_mut() {
+                        *x = $fmadd(*x, a, b);
+                    }
+                }
+                let mut total = acc[0];
+                for x in &acc[1..] {
+                    total = $add(total, *x);
+                }
+                let mut out = [0.0_f32; $lanes];
+                // SAFETY: `out` holds exactly one vector of f32 lanes.
+                unsafe { $store(out.as_mut_ptr(), total) };
+                out.iter().sum()
+            }
+        };
+    }
+
+    fma_loop!(fma256, "avx2,fma", __m256, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_add_ps, _mm256_storeu_ps, 8);
+    fma_loop!(fma512, "avx512f", __m512, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_add_ps, _mm512_storeu_ps, 16);
+}

@@ -1,0 +1,58 @@
+"""Python bindings of the outcome-bottleneck Rust crates.
+
+- :class:`Head` (crate ``outcome-head``): load a bundle's outcome head, run it on
+  the K x N_a cross product, draw reproducible latent samples, mixture s and v.
+- :mod:`outcome_bottleneck.conformal` (crate ``conformal``) and
+  :mod:`outcome_bottleneck.wrench` (crate ``wrench``).
+
+The bindings only convert types and errors; each Rust error variant is one
+exception class here.
+"""
+
+from outcome_bottleneck._native import (
+    BundleIoError,
+    BundleJsonError,
+    DtypeMismatchError,
+    HashMismatchError,
+    Head,
+    HeadError,
+    InputShapeError,
+    InvalidFieldError,
+    MissingTensorError,
+    Mixture,
+    NonFiniteInputError,
+    NonFiniteWeightError,
+    SafetensorsError,
+    SchemaVersionError,
+    ShapeMismatchError,
+    UnexpectedTensorError,
+    d_marg,
+    d_post,
+    fma_peak_gflops,
+    log_lik,
+    sample_latents,
+)
+
+__all__ = [
+    "BundleIoError",
+    "BundleJsonError",
+    "DtypeMismatchError",
+    "HashMismatchError",
+    "Head",
+    "HeadError",
+    "InputShapeError",
+    "InvalidFieldError",
+    "MissingTensorError",
+    "Mixture",
+    "NonFiniteInputError",
+    "NonFiniteWeightError",
+    "SafetensorsError",
+    "SchemaVersionError",
+    "ShapeMismatchError",
+    "UnexpectedTensorError",
+    "d_marg",
+    "d_post",
+    "fma_peak_gflops",
+    "log_lik",
+    "sample_latents",
+]

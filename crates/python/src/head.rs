@@ -1,0 +1,299 @@
+//! Bindings of the `outcome-head` crate: `outcome_bottleneck.Head` and the
+//! distribution helpers. Float64 arrays are converted to float32 (the head's
+//! precision); other dtypes are refused with a `TypeError` naming the
+//! argument.
+
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn};
+use outcome_head::{Error, Head as RsHead, LogLik, Outcome};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+
+create_exception!(outcome_bottleneck, HeadError, PyValueError, "Base class of every outcome-head error.");
+create_exception!(outcome_bottleneck, BundleIoError, HeadError, "A bundle file could not be read.");
+create_exception!(outcome_bottleneck, BundleJsonError, HeadError, "A bundle JSON file is invalid.");
+create_exception!(outcome_bottleneck, SchemaVersionError, HeadError, "head.json has an unknown schema_version.");
+create_exception!(outcome_bottleneck, InvalidFieldError, HeadError, "A head.json field holds an unusable value.");
+create_exception!(outcome_bottleneck, SafetensorsError, HeadError, "head.safetensors is truncated or malformed.");
+create_exception!(outcome_bottleneck, MissingTensorError, HeadError, "A tensor the head needs is absent.");
+create_exception!(outcome_bottleneck, UnexpectedTensorError, HeadError, "head.safetensors holds an unknown tensor.");
+create_exception!(outcome_bottleneck, ShapeMismatchError, HeadError, "A tensor has the wrong shape.");
+create_exception!(outcome_bottleneck, DtypeMismatchError, HeadError, "A tensor is not float32.");
+create_exception!(outcome_bottleneck, NonFiniteWeightError, HeadError, "A weight is NaN or infinite.");
+create_exception!(outcome_bottleneck, HashMismatchError, HeadError, "A file differs from its manifest.json hash.");
+create_exception!(outcome_bottleneck, InputShapeError, HeadError, "An input array has the wrong shape.");
+create_exception!(outcome_bottleneck, NonFiniteInputError, HeadError, "An input array holds NaN or infinity.");
+
+/// Maps each `outcome_head::Error` variant to its exception class.
+fn to_py(e: Error) -> PyErr {
+    let msg = e.to_string();
+    match e {
+        Error::Io { .. } => BundleIoError::new_err(msg),
+        Error::Json { .. } => BundleJsonError::new_err(msg),
+        Error::SchemaVersion { .. } => SchemaVersionError::new_err(msg),
+        Error::InvalidField { .. } => InvalidFieldError::new_err(msg),
+        Error::Safetensors { .. } => SafetensorsError::new_err(msg),
+        Error::MissingTensor { .. } => MissingTensorError::new_err(msg),
+        Error::UnexpectedTensor { .. } => UnexpectedTensorError::new_err(msg),
+        Error::ShapeMismatch { .. } => ShapeMismatchError::new_err(msg),
+        Error::DtypeMismatch { .. } => DtypeMismatchError::new_err(msg),
+        Error::NonFiniteWeight { .. } => NonFiniteWeightError::new_err(msg),
+        Error::HashMismatch { .. } => HashMismatchError::new_err(msg),
+        Error::InputShape { .. } => InputShapeError::new_err(msg),
+        Error::NonFiniteInput { .. } => NonFiniteInputError::new_err(msg),
+    }
+}
+
+/// A float array converted to f32, with its shape.
+struct F32Array {
+    shape: Vec<usize>,
+    data: Vec<f32>,
+}
+
+fn f32_array(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<F32Array> {
+    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, f32>>() {
+        let v = a.as_array();
+        return Ok(F32Array { shape: v.shape().to_vec(), data: v.iter().copied().collect() });
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, f64>>() {
+        let v = a.as_array();
+        return Ok(F32Array { shape: v.shape().to_vec(), data: v.iter().map(|&x| x as f32).collect() });
+    }
+    let dtype = match obj.getattr("dtype").and_then(|d| d.str()) {
+        Ok(d) => format!("dtype {d}"),
+        Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "unknown".into()),
+    };
+    Err(PyTypeError::new_err(format!("{name} must be a float32 (or float64, converted) numpy array, got {dtype}")))
+}
+
+fn shape_err(name: &str, expected: &str, found: &[usize]) -> PyErr {
+    InputShapeError::new_err(format!("input `{name}`: expected shape {expected}, found {found:?}"))
+}
+
+fn to_numpy<'py>(py: Python<'py>, shape: &[usize], data: Vec<f32>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let arr = ArrayD::from_shape_vec(IxDyn(shape), data).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(arr.into_pyarray(py))
+}
+
+/// The result of `Head.mixture`: latent samples, outputs, s and v.
+#[pyclass(module = "outcome_bottleneck", frozen)]
+pub struct Mixture {
+    k: usize,
+    n_a: usize,
+    d: usize,
+    inner: outcome_head::Mixture,
+}
+
+#[pymethods]
+impl Mixture {
+    /// Latent samples, shape (k, d).
+    #[getter]
+    fn z<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        to_numpy(py, &[self.k, self.d], self.inner.z.clone())
+    }
+    /// Head outputs, shape (k, n_a, 6).
+    #[getter]
+    fn outputs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        to_numpy(py, &[self.k, self.n_a, 6], self.inner.outputs.clone())
+    }
+    /// Mixture success mean per action, shape (n_a,).
+    #[getter]
+    fn s<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        to_numpy(py, &[self.n_a], self.inner.s.clone())
+    }
+    /// Mixture success variance per action (divisor K), shape (n_a,).
+    #[getter]
+    fn v<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        to_numpy(py, &[self.n_a], self.inner.v.clone())
+    }
+}
+
+/// An outcome head loaded from a bundle folder.
+#[pyclass(module = "outcome_bottleneck", frozen)]
+pub struct Head {
+    inner: RsHead,
+}
+
+#[pymethods]
+impl Head {
+    /// Loads and validates the head of the bundle folder `dir`.
+    #[staticmethod]
+    fn load(dir: std::path::PathBuf) -> PyResult<Self> {
+        Ok(Self { inner: RsHead::load(&dir).map_err(to_py)? })
+    }
+
+    /// Latent dimension d.
+    #[getter]
+    fn latent_dim(&self) -> usize {
+        self.inner.latent_dim()
+    }
+
+    /// Number of weights.
+    #[getter]
+    fn n_parameters(&self) -> usize {
+        self.inner.n_parameters()
+    }
+
+    /// Flops of one forward over k x n_a pairs (2 per multiply-add).
+    fn flops(&self, k: usize, n_a: usize) -> f64 {
+        self.inner.flops(k, n_a)
+    }
+
+    /// Head outputs on the cross product: z (K, d), a (N_a, 7) -> (K, N_a, 6).
+    fn forward<'py>(
+        &self,
+        py: Python<'py>,
+        z: &Bound<'py, PyAny>,
+        a: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let z = f32_array(z, "z")?;
+        let a = f32_array(a, "a")?;
+        let d = self.inner.latent_dim();
+        if z.shape.len() != 2 || z.shape[1] != d {
+            return Err(shape_err("z", &format!("(K, {d})"), &z.shape));
+        }
+        if a.shape.len() != 2 || a.shape[1] != 7 {
+            return Err(shape_err("a", "(N_a, 7)", &a.shape));
+        }
+        let (k, n_a) = (z.shape[0], a.shape[0]);
+        let head = &self.inner;
+        let out = py.detach(|| head.forward_vec(&z.data, k, &a.data, n_a)).map_err(to_py)?;
+        to_numpy(py, &[k, n_a, 6], out)
+    }
+
+    /// Draws k latents from (mu, logvar) with the ChaCha20 stream of
+    /// (seed, stream), runs the head on every action, and returns a Mixture.
+    #[pyo3(signature = (mu, logvar, actions, k, seed, stream = 0))]
+    fn mixture(
+        &self,
+        py: Python<'_>,
+        mu: &Bound<'_, PyAny>,
+        logvar: &Bound<'_, PyAny>,
+        actions: &Bound<'_, PyAny>,
+        k: usize,
+        seed: u64,
+        stream: u64,
+    ) -> PyResult<Mixture> {
+        let mu = f32_array(mu, "mu")?;
+        let logvar = f32_array(logvar, "logvar")?;
+        let actions = f32_array(actions, "actions")?;
+        let d = self.inner.latent_dim();
+        if mu.shape != [d] {
+            return Err(shape_err("mu", &format!("({d},)"), &mu.shape));
+        }
+        if logvar.shape != [d] {
+            return Err(shape_err("logvar", &format!("({d},)"), &logvar.shape));
+        }
+        if actions.shape.len() != 2 || actions.shape[1] != 7 {
+            return Err(shape_err("actions", "(N_a, 7)", &actions.shape));
+        }
+        let n_a = actions.shape[0];
+        let head = &self.inner;
+        let inner =
+            py.detach(|| head.mixture(&mu.data, &logvar.data, &actions.data, k, seed, stream)).map_err(to_py)?;
+        Ok(Mixture { k, n_a, d, inner })
+    }
+}
+
+/// k latent samples (k, d) from (mu, logvar) with the stream of (seed, stream).
+#[pyfunction]
+#[pyo3(signature = (mu, logvar, k, seed, stream = 0))]
+fn sample_latents<'py>(
+    py: Python<'py>,
+    mu: &Bound<'py, PyAny>,
+    logvar: &Bound<'py, PyAny>,
+    k: usize,
+    seed: u64,
+    stream: u64,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let mu = f32_array(mu, "mu")?;
+    let logvar = f32_array(logvar, "logvar")?;
+    if mu.shape.len() != 1 {
+        return Err(shape_err("mu", "(d,)", &mu.shape));
+    }
+    let d = mu.shape[0];
+    let mut z = vec![0.0; k * d];
+    outcome_head::sample_latents(&mu.data, &logvar.data, k, seed, stream, &mut z).map_err(to_py)?;
+    to_numpy(py, &[k, d], z)
+}
+
+/// Per-factor log-likelihoods (..., 3) = (success, margin, slip) of outcomes
+/// under head outputs (..., 6), as float64.
+#[pyfunction]
+fn log_lik<'py>(
+    py: Python<'py>,
+    outputs: &Bound<'py, PyAny>,
+    success: PyReadonlyArrayDyn<'py, bool>,
+    margin: &Bound<'py, PyAny>,
+    slip: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let outputs = f32_array(outputs, "outputs")?;
+    let margin = f32_array(margin, "margin")?;
+    let slip = f32_array(slip, "slip")?;
+    let success = success.as_array();
+    let lead = &outputs.shape[..outputs.shape.len().saturating_sub(1)];
+    if outputs.shape.last() != Some(&6) {
+        return Err(shape_err("outputs", "(..., 6)", &outputs.shape));
+    }
+    for (name, s) in [("success", success.shape()), ("margin", &margin.shape[..]), ("slip", &slip.shape[..])] {
+        if s != lead {
+            return Err(shape_err(name, &format!("{lead:?}"), s));
+        }
+    }
+    let mut out = Vec::with_capacity(margin.data.len() * 3);
+    for (i, (row, y)) in outputs.data.chunks_exact(6).zip(success.iter()).enumerate() {
+        let ll = LogLik::of(row, Outcome { success: *y, margin: margin.data[i], slip: slip.data[i] });
+        out.extend([ll.success, ll.margin, ll.slip]);
+    }
+    let mut shape = lead.to_vec();
+    shape.push(3);
+    let arr = ArrayD::from_shape_vec(IxDyn(&shape), out).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(arr.into_pyarray(py))
+}
+
+/// The marginal estimator -log (1/K) sum_k exp(log_p_k) of K log-likelihoods.
+#[pyfunction]
+fn d_marg(log_p: Vec<f64>) -> f64 {
+    outcome_head::d_marg(&log_p)
+}
+
+/// The posterior estimator (1/K) sum_k -log_p_k.
+#[pyfunction]
+fn d_post(log_p: Vec<f64>) -> f64 {
+    outcome_head::d_post(&log_p)
+}
+
+/// Measured single-core f32 FMA peak in GFLOP/s and the vector lanes used
+/// (see `outcome_head::peak`); None without AVX2 + FMA.
+#[pyfunction]
+fn fma_peak_gflops(py: Python<'_>) -> Option<(f64, usize)> {
+    py.detach(outcome_head::peak::fma_peak_gflops)
+}
+
+/// Adds the head classes, functions and exceptions to the native module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add_class::<Head>()?;
+    m.add_class::<Mixture>()?;
+    m.add_function(wrap_pyfunction!(sample_latents, m)?)?;
+    m.add_function(wrap_pyfunction!(log_lik, m)?)?;
+    m.add_function(wrap_pyfunction!(d_marg, m)?)?;
+    m.add_function(wrap_pyfunction!(d_post, m)?)?;
+    m.add_function(wrap_pyfunction!(fma_peak_gflops, m)?)?;
+    m.add("HeadError", py.get_type::<HeadError>())?;
+    m.add("BundleIoError", py.get_type::<BundleIoError>())?;
+    m.add("BundleJsonError", py.get_type::<BundleJsonError>())?;
+    m.add("SchemaVersionError", py.get_type::<SchemaVersionError>())?;
+    m.add("InvalidFieldError", py.get_type::<InvalidFieldError>())?;
+    m.add("SafetensorsError", py.get_type::<SafetensorsError>())?;
+    m.add("MissingTensorError", py.get_type::<MissingTensorError>())?;
+    m.add("UnexpectedTensorError", py.get_type::<UnexpectedTensorError>())?;
+    m.add("ShapeMismatchError", py.get_type::<ShapeMismatchError>())?;
+    m.add("DtypeMismatchError", py.get_type::<DtypeMismatchError>())?;
+    m.add("NonFiniteWeightError", py.get_type::<NonFiniteWeightError>())?;
+    m.add("HashMismatchError", py.get_type::<HashMismatchError>())?;
+    m.add("InputShapeError", py.get_type::<InputShapeError>())?;
+    m.add("NonFiniteInputError", py.get_type::<NonFiniteInputError>())?;
+    Ok(())
+}

@@ -1,0 +1,150 @@
+"""Cross-language: the bindings (Rust head) against PyTorch on the golden vectors.
+
+The vectors are written by ``tests/vectors/head/generate.py``; the Rust crate
+checks the same files in ``crates/outcome-head/tests/golden.rs``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.numpy import load_file
+
+import outcome_bottleneck as ob
+from obtrain.config import HeadConfig
+from obtrain.distributions import success_moments
+from obtrain.head import OutcomeHead
+
+VECTORS = Path(__file__).resolve().parent / "vectors" / "head"
+CASES = ["d16-default", "d32-default", "d64-default", "d32-layers"]
+TOL = 1e-5
+
+
+def torch_head(bundle: Path) -> OutcomeHead:
+    from safetensors.torch import load_file as load_torch
+
+    spec = json.loads((bundle / "head.json").read_text())
+    model = OutcomeHead(
+        HeadConfig(
+            latent_dim=spec["latent_dim"],
+            hidden=spec["hidden"],
+            action_layers=tuple(spec["action_layers"]),
+            trunk_layers=tuple(spec["trunk_layers"]),
+        )
+    )
+    missing, unexpected = model.load_state_dict(load_torch(str(bundle / "head.safetensors")), strict=False)
+    assert set(missing) == {"action_mean", "action_std"} and not unexpected
+    model.set_action_normalisation(torch.tensor(spec["action_mean"]), torch.tensor(spec["action_std"]))
+    return model.eval()
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bindings_match_golden_outputs(case: str) -> None:
+    bundle = VECTORS / case
+    io = load_file(str(bundle / "io.safetensors"))
+    head = ob.Head.load(bundle)
+    out = head.forward(io["z"], io["actions"])
+    assert out.dtype == np.float32
+    assert out.shape == io["outputs"].shape
+    assert np.abs(out - io["outputs"]).max() <= TOL
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bindings_match_torch_on_fresh_inputs(case: str) -> None:
+    bundle = VECTORS / case
+    head = ob.Head.load(bundle)
+    model = torch_head(bundle)
+    rng = np.random.default_rng(7)
+    z = (rng.standard_normal((9, head.latent_dim)) * 2.0).astype(np.float32)
+    a = (rng.standard_normal((11, 7)) * 0.3).astype(np.float32)
+    with torch.no_grad():
+        ref = model.cross(torch.from_numpy(z), torch.from_numpy(a)).numpy()
+    assert np.abs(head.forward(z, a) - ref).max() <= TOL
+
+
+@pytest.mark.parametrize("case", ["d16-default", "d64-default"])
+def test_mixture_s_v_match_torch_given_the_same_samples(case: str) -> None:
+    bundle = VECTORS / case
+    head = ob.Head.load(bundle)
+    model = torch_head(bundle)
+    d = head.latent_dim
+    rng = np.random.default_rng(3)
+    mu = rng.standard_normal(d).astype(np.float32) * 0.4
+    logvar = (rng.standard_normal(d) * 0.2 - 0.7).astype(np.float32)
+    a = (rng.standard_normal((8, 7)) * 0.2).astype(np.float32)
+    mix = head.mixture(mu, logvar, a, k=32, seed=11, stream=5)
+    assert mix.z.shape == (32, d) and mix.s.shape == (8,) and mix.v.shape == (8,)
+    # The samples follow the documented scheme: z = mu + exp(logvar/2) * eps.
+    eps = ob.sample_latents(np.zeros(d, np.float32), np.zeros(d, np.float32), 32, 11, 5)
+    np.testing.assert_allclose(mix.z, mu + np.exp(0.5 * logvar) * eps, rtol=0, atol=1e-6)
+    with torch.no_grad():
+        logits = model.cross(torch.from_numpy(mix.z), torch.from_numpy(a))[..., 0]
+        s, v = success_moments(logits, dim=0)
+    assert np.abs(mix.s - s.numpy()).max() <= TOL
+    assert np.abs(mix.v - v.numpy()).max() <= TOL
+
+
+def test_float64_is_converted_and_other_dtypes_refused() -> None:
+    head = ob.Head.load(VECTORS / "d16-default")
+    z = np.zeros((2, 16))
+    a = np.zeros((3, 7))
+    out64 = head.forward(z, a)
+    out32 = head.forward(z.astype(np.float32), a.astype(np.float32))
+    np.testing.assert_array_equal(out64, out32)
+    with pytest.raises(TypeError, match="z must be a float32"):
+        head.forward(np.zeros((2, 16), dtype=np.int64), a)
+    with pytest.raises(ob.InputShapeError, match="z"):
+        head.forward(np.zeros((2, 15), np.float32), a)
+    bad = np.zeros((2, 16), np.float32)
+    bad[1, 3] = np.nan
+    with pytest.raises(ob.NonFiniteInputError):
+        head.forward(bad, a)
+
+
+def _rehash(bundle: Path, name: str) -> None:
+    import hashlib
+
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    manifest["files"][name] = hashlib.sha256((bundle / name).read_bytes()).hexdigest()
+    (bundle / "manifest.json").write_text(json.dumps(manifest))
+
+
+def test_bad_bundles_raise_their_own_exception_class(tmp_path: Path) -> None:
+    def copy() -> Path:
+        dst = tmp_path / f"b{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(VECTORS / "d16-default", dst)
+        return dst
+
+    b = copy()
+    (b / "head.safetensors").write_bytes((b / "head.safetensors").read_bytes()[:100])
+    with pytest.raises(ob.HashMismatchError, match=r"head\.safetensors"):
+        ob.Head.load(b)
+    _rehash(b, "head.safetensors")
+    with pytest.raises(ob.SafetensorsError):
+        ob.Head.load(b)
+
+    b = copy()
+    spec = json.loads((b / "head.json").read_text())
+    spec["schema_version"] = 99
+    (b / "head.json").write_text(json.dumps(spec))
+    _rehash(b, "head.json")
+    with pytest.raises(ob.SchemaVersionError, match="99"):
+        ob.Head.load(b)
+
+    b = copy()
+    spec = json.loads((b / "head.json").read_text())
+    spec["latent_dim"] = 17
+    (b / "head.json").write_text(json.dumps(spec))
+    _rehash(b, "head.json")
+    with pytest.raises(ob.ShapeMismatchError, match=r"film\.gamma\.weight"):
+        ob.Head.load(b)
+
+    with pytest.raises(ob.BundleIoError):
+        ob.Head.load(tmp_path / "absent")
+    assert issubclass(ob.ShapeMismatchError, ob.HeadError)
+    assert issubclass(ob.HeadError, ValueError)
