@@ -15,7 +15,9 @@ Prints one JSON line:
 - ``peak_fraction``: gflops over the measured single-core f32 FMA peak
   (``outcome_bottleneck.fma_peak_gflops``: a register-resident loop of 12
   independent vector FMAs, AVX-512 where present, else AVX2; best of 5 runs),
-  reported as ``peak_gflops`` with its ``peak_lanes``;
+  reported as ``peak_gflops`` with its ``peak_lanes``; measured before and
+  after the timed runs, the larger kept. On a loaded machine both figures
+  move: compare ``ratio`` (interleaved, so load hits both sides alike);
 - ``max_abs_diff``: the largest |rust - torch| over the outputs (a sanity check).
 """
 
@@ -64,6 +66,9 @@ def main() -> int:
     a = rng.standard_normal((N_A, 7)).astype(np.float32) * 0.1
     zt, at = torch.from_numpy(z), torch.from_numpy(a)
 
+    # The peak is measured before and after the timed runs and the larger kept,
+    # so that a burst of load from other processes lowers it only if it lasts.
+    peak_before = ob.fma_peak_gflops()
     torch_t: list[float] = []
     rust_t: list[float] = []
     with torch.inference_mode():
@@ -80,8 +85,9 @@ def main() -> int:
     torch_ms = statistics.median(torch_t) * 1e3
     rust_ms = statistics.median(rust_t) * 1e3
     gflops = rust.flops(K, N_A) / (rust_ms * 1e-3) / 1e9
-    peak = ob.fma_peak_gflops()
-    peak_gflops, lanes = peak if peak is not None else (float("nan"), 0)
+    peak_after = ob.fma_peak_gflops()
+    peaks = [p for p in (peak_before, peak_after) if p is not None]
+    peak_gflops, lanes = max(peaks) if peaks else (float("nan"), 0)
     print(
         json.dumps(
             {
