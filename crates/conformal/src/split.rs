@@ -267,7 +267,7 @@ impl Calibration {
             });
         }
         let rank = conformal_rank(scores.len(), alpha)?;
-        scores.sort_by(f64::total_cmp);
+        scores.sort_unstable_by(f64::total_cmp);
         Ok(Self {
             alpha,
             protocol,
