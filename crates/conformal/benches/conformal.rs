@@ -35,28 +35,20 @@ fn benches(c: &mut Criterion) {
     });
     let one_scene_per_pair = Scenes::new(&s, &y, 1).unwrap();
     c.bench_function("calibrate 16000 scenes (one-per-scene)", |b| {
-        b.iter(|| {
-            OnePerScene { seed: 1 }
-                .calibrate(black_box(&one_scene_per_pair), 0.1)
-                .unwrap()
-        })
+        b.iter(|| OnePerScene { seed: 1 }.calibrate(black_box(&one_scene_per_pair), 0.1).unwrap())
     });
 
     let cal = AllPairs.calibrate(&scenes, 0.1).unwrap();
     let filter = cal.filter();
     let cand = [0.95, 0.2, 0.71, 0.5, 0.99, 0.88, 0.05, 0.93];
-    c.bench_function("filter 8 candidates", |b| {
-        b.iter(|| filter.filter(black_box(&cand)).unwrap())
-    });
+    c.bench_function("filter 8 candidates", |b| b.iter(|| filter.filter(black_box(&cand)).unwrap()));
 
     let mut aci = Aci::new(cal, 0.005).unwrap();
     let mut i = 0_usize;
     c.bench_function("ACI step (level refresh + update)", |b| {
         b.iter(|| {
             i = i.wrapping_add(1);
-            let step = aci
-                .observe_pair(black_box(s[i % 16_000]), y[i % 16_000])
-                .unwrap();
+            let step = aci.observe_pair(black_box(s[i % 16_000]), y[i % 16_000]).unwrap();
             black_box(step)
         })
     });

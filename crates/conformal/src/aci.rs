@@ -93,15 +93,7 @@ impl Aci {
     /// [`Error::InvalidGamma`] unless `gamma` is finite and `> 0`.
     pub fn new(calibration: Calibration, gamma: f64) -> Result<Self> {
         let target = calibration.alpha();
-        Self::with_config(
-            calibration,
-            AciConfig {
-                target,
-                gamma,
-                alpha_1: None,
-                projection: None,
-            },
-        )
+        Self::with_config(calibration, AciConfig { target, gamma, alpha_1: None, projection: None })
     }
 
     /// With explicit settings.
@@ -113,17 +105,12 @@ impl Aci {
     pub fn with_config(calibration: Calibration, config: AciConfig) -> Result<Self> {
         crate::rank::check_alpha(config.target)?;
         if !(config.gamma.is_finite() && config.gamma > 0.0) {
-            return Err(Error::InvalidGamma {
-                gamma: config.gamma,
-            });
+            return Err(Error::InvalidGamma { gamma: config.gamma });
         }
         if let Some(p) = config.projection
             && !(p.lower.is_finite() && p.upper.is_finite() && p.lower < p.upper)
         {
-            return Err(Error::InvalidProjection {
-                lower: p.lower,
-                upper: p.upper,
-            });
+            return Err(Error::InvalidProjection { lower: p.lower, upper: p.upper });
         }
         let alpha_1 = config.alpha_1.unwrap_or(config.target);
         if !alpha_1.is_finite() {
@@ -131,10 +118,7 @@ impl Aci {
         }
         Ok(Self {
             calibration,
-            config: AciConfig {
-                alpha_1: Some(alpha_1),
-                ..config
-            },
+            config: AciConfig { alpha_1: Some(alpha_1), ..config },
             alpha_1,
             alpha_t: alpha_1,
             t: 0,
@@ -154,12 +138,7 @@ impl Aci {
 
     /// The state, for logging or resuming.
     pub fn state(&self) -> AciState {
-        AciState {
-            t: self.t,
-            alpha_t: self.alpha_t,
-            n_err: self.n_err,
-            config: self.config,
-        }
+        AciState { t: self.t, alpha_t: self.alpha_t, n_err: self.n_err, config: self.config }
     }
 
     /// The filter at the current level `alpha_t`, O(1).
@@ -187,10 +166,7 @@ impl Aci {
     /// [`Error::NonFiniteScore`] when `score` is NaN.
     pub fn observe_score(&mut self, unit_score: f64) -> Result<AciStep> {
         if unit_score.is_nan() {
-            return Err(Error::NonFiniteScore {
-                index: 0,
-                value: unit_score,
-            });
+            return Err(Error::NonFiniteScore { index: 0, value: unit_score });
         }
         let filter = self.filter();
         let err = !filter.covers(unit_score);

@@ -31,10 +31,7 @@ pub trait Calibrator {
     /// [`crate::Error::EmptyCalibration`] (no scene),
     /// [`crate::Error::CalibrationTooSmall`].
     fn calibrate(&self, scenes: &Scenes<'_>, alpha: f64) -> Result<Calibration> {
-        Ok(
-            Calibration::from_scores(self.protocol(), self.unit_scores(scenes), alpha)?
-                .with_seed(self.seed()),
-        )
+        Ok(Calibration::from_scores(self.protocol(), self.unit_scores(scenes), alpha)?.with_seed(self.seed()))
     }
 }
 
@@ -56,9 +53,7 @@ impl OnePerScene {
     /// `s` or the labels.
     pub fn choices(&self, n_scenes: usize, n_cand: usize) -> Vec<usize> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
-        (0..n_scenes)
-            .map(|_| uniform_below(&mut rng, n_cand as u64) as usize)
-            .collect()
+        (0..n_scenes).map(|_| uniform_below(&mut rng, n_cand as u64) as usize).collect()
     }
 }
 
@@ -85,11 +80,7 @@ impl Calibrator for OnePerScene {
 
     fn unit_scores(&self, scenes: &Scenes<'_>) -> Vec<f64> {
         let choices = self.choices(scenes.n_scenes(), scenes.n_cand());
-        scenes
-            .iter()
-            .zip(choices)
-            .map(|((s, y), j)| score(s[j], y[j]))
-            .collect()
+        scenes.iter().zip(choices).map(|((s, y), j)| score(s[j], y[j])).collect()
     }
 }
 
@@ -105,12 +96,7 @@ impl Calibrator for AllPairs {
     }
 
     fn unit_scores(&self, scenes: &Scenes<'_>) -> Vec<f64> {
-        scenes
-            .s()
-            .iter()
-            .zip(scenes.success())
-            .map(|(&s, &y)| score(s, y))
-            .collect()
+        scenes.s().iter().zip(scenes.success()).map(|(&s, &y)| score(s, y)).collect()
     }
 }
 
@@ -126,11 +112,7 @@ pub struct SelectedAction;
 impl SelectedAction {
     /// `max { s_j : success_j = 0 }`, or `-inf` when every candidate succeeds.
     pub fn scene_score(s: &[f64], success: &[u8]) -> f64 {
-        s.iter()
-            .zip(success)
-            .filter(|&(_, &y)| y == 0)
-            .map(|(&v, _)| v)
-            .fold(f64::NEG_INFINITY, f64::max)
+        s.iter().zip(success).filter(|&(_, &y)| y == 0).map(|(&v, _)| v).fold(f64::NEG_INFINITY, f64::max)
     }
 }
 
@@ -140,10 +122,7 @@ impl Calibrator for SelectedAction {
     }
 
     fn unit_scores(&self, scenes: &Scenes<'_>) -> Vec<f64> {
-        scenes
-            .iter()
-            .map(|(s, y)| Self::scene_score(s, y))
-            .collect()
+        scenes.iter().map(|(s, y)| Self::scene_score(s, y)).collect()
     }
 }
 
@@ -175,13 +154,7 @@ mod tests {
 
     #[test]
     fn selected_scene_score() {
-        assert_eq!(
-            SelectedAction::scene_score(&[0.9, 0.4, 0.7], &[1, 0, 0]),
-            0.7
-        );
-        assert_eq!(
-            SelectedAction::scene_score(&[0.9, 0.4], &[1, 1]),
-            f64::NEG_INFINITY
-        );
+        assert_eq!(SelectedAction::scene_score(&[0.9, 0.4, 0.7], &[1, 0, 0]), 0.7);
+        assert_eq!(SelectedAction::scene_score(&[0.9, 0.4], &[1, 1]), f64::NEG_INFINITY);
     }
 }

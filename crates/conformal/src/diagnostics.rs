@@ -12,9 +12,7 @@ use crate::split::{Filter, PredictionSet};
 /// [`Error::EmptyInput`] for an empty sequence.
 pub fn marginal_coverage(covered: &[bool]) -> Result<f64> {
     if covered.is_empty() {
-        return Err(Error::EmptyInput {
-            what: "coverage sequence",
-        });
+        return Err(Error::EmptyInput { what: "coverage sequence" });
     }
     Ok(count(covered) as f64 / covered.len() as f64)
 }
@@ -41,10 +39,7 @@ pub struct WindowCoverage {
 /// [`Error::InvalidWindow`] when `window == 0` or `window > covered.len()`.
 pub fn worst_window_coverage(covered: &[bool], window: usize) -> Result<WindowCoverage> {
     if window == 0 || window > covered.len() {
-        return Err(Error::InvalidWindow {
-            window,
-            len: covered.len(),
-        });
+        return Err(Error::InvalidWindow { window, len: covered.len() });
     }
     let mut sum = count(&covered[..window]);
     let (mut worst, mut start) = (sum, 0);
@@ -55,11 +50,7 @@ pub fn worst_window_coverage(covered: &[bool], window: usize) -> Result<WindowCo
             start = i + 1 - window;
         }
     }
-    Ok(WindowCoverage {
-        worst: worst as f64 / window as f64,
-        start,
-        window,
-    })
+    Ok(WindowCoverage { worst: worst as f64 / window as f64, start, window })
 }
 
 /// Coverage per contiguous segment and its dispersion.
@@ -83,24 +74,14 @@ pub struct SegmentCoverage {
 /// [`Error::InvalidWindow`] when `segment_len == 0` or `segment_len > covered.len()`.
 pub fn segment_coverage(covered: &[bool], segment_len: usize) -> Result<SegmentCoverage> {
     if segment_len == 0 || segment_len > covered.len() {
-        return Err(Error::InvalidWindow {
-            window: segment_len,
-            len: covered.len(),
-        });
+        return Err(Error::InvalidWindow { window: segment_len, len: covered.len() });
     }
-    let per_segment: Vec<f64> = covered
-        .chunks_exact(segment_len)
-        .map(|c| count(c) as f64 / segment_len as f64)
-        .collect();
+    let per_segment: Vec<f64> =
+        covered.chunks_exact(segment_len).map(|c| count(c) as f64 / segment_len as f64).collect();
     let m = per_segment.len() as f64;
     let mean = per_segment.iter().sum::<f64>() / m;
     let var = per_segment.iter().map(|c| (c - mean).powi(2)).sum::<f64>() / m;
-    Ok(SegmentCoverage {
-        per_segment,
-        mean,
-        std: var.sqrt(),
-        dropped: covered.len() % segment_len,
-    })
+    Ok(SegmentCoverage { per_segment, mean, std: var.sqrt(), dropped: covered.len() % segment_len })
 }
 
 /// What a filter does on a set of labelled test scenes.
@@ -133,9 +114,7 @@ pub struct FilterReport {
 pub fn evaluate(filter: &Filter, scenes: &Scenes<'_>) -> Result<FilterReport> {
     let n_scenes = scenes.n_scenes();
     if n_scenes == 0 {
-        return Err(Error::EmptyInput {
-            what: "test scene set",
-        });
+        return Err(Error::EmptyInput { what: "test scene set" });
     }
     let (mut covered, mut accepted, mut accepted_ok, mut abstain, mut bad_scenes) =
         (0_usize, 0_usize, 0_usize, 0_usize, 0_usize);
@@ -183,17 +162,8 @@ mod tests {
         assert_eq!(seg.mean, 0.625);
         assert_eq!(seg.std, 0.125);
         assert_eq!(seg.dropped, 1);
-        assert!(matches!(
-            worst_window_coverage(&c, 0),
-            Err(Error::InvalidWindow { window: 0, len: 9 })
-        ));
-        assert!(matches!(
-            segment_coverage(&c, 10),
-            Err(Error::InvalidWindow { window: 10, len: 9 })
-        ));
-        assert!(matches!(
-            marginal_coverage(&[]),
-            Err(Error::EmptyInput { .. })
-        ));
+        assert!(matches!(worst_window_coverage(&c, 0), Err(Error::InvalidWindow { window: 0, len: 9 })));
+        assert!(matches!(segment_coverage(&c, 10), Err(Error::InvalidWindow { window: 10, len: 9 })));
+        assert!(matches!(marginal_coverage(&[]), Err(Error::EmptyInput { .. })));
     }
 }

@@ -50,9 +50,7 @@ pub enum Error {
         gamma: f64,
     },
     /// The ACI projection interval is not `lower < upper` with both finite.
-    #[error(
-        "ACI projection interval [{lower}, {upper}] is not a finite interval with lower < upper"
-    )]
+    #[error("ACI projection interval [{lower}, {upper}] is not a finite interval with lower < upper")]
     InvalidProjection {
         /// Lower end as given.
         lower: f64,
@@ -70,9 +68,7 @@ pub enum Error {
     },
     /// `n < ceil(1/alpha - 1)`: no finite order statistic gives coverage `1 - alpha`,
     /// so the construction is vacuous and is refused rather than clamped.
-    #[error(
-        "calibration set of n = {n} is too small for alpha = {alpha}: needs n >= ceil(1/alpha - 1) = {required}"
-    )]
+    #[error("calibration set of n = {n} is too small for alpha = {alpha}: needs n >= ceil(1/alpha - 1) = {required}")]
     CalibrationTooSmall {
         /// Number of calibration scores.
         n: usize,

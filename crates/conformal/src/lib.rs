@@ -16,6 +16,4 @@ pub use calibrator::{AllPairs, Calibrator, OnePerScene, SelectedAction};
 pub use error::{Error, Result};
 pub use rank::{conformal_rank, min_calibration_size};
 pub use scenes::{Scenes, check_labels, check_probabilities, check_probability, labels_from_ints};
-pub use split::{
-    AcceptRule, Calibration, Filter, PredictionSet, Protocol, Regime, pair_scores, score,
-};
+pub use split::{AcceptRule, Calibration, Filter, PredictionSet, Protocol, Regime, pair_scores, score};

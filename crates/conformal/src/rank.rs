@@ -23,22 +23,14 @@ fn decompose(alpha: f64) -> (u128, u32) {
     let bits = alpha.to_bits();
     let exp_bits = ((bits >> 52) & 0x7ff) as i32;
     let frac = u128::from(bits & ((1_u64 << 52) - 1));
-    let (m, e) = if exp_bits == 0 {
-        (frac, -1074)
-    } else {
-        (frac | (1_u128 << 52), exp_bits - 1075)
-    };
+    let (m, e) = if exp_bits == 0 { (frac, -1074) } else { (frac | (1_u128 << 52), exp_bits - 1075) };
     // alpha < 1 and m < 2^53 imply e <= -1, so p = -e >= 1.
     (m, e.unsigned_abs())
 }
 
 /// `Ok(())` when `alpha` is a number strictly inside `(0, 1)`.
 pub(crate) fn check_alpha(alpha: f64) -> Result<()> {
-    if alpha > 0.0 && alpha < 1.0 {
-        Ok(())
-    } else {
-        Err(Error::InvalidAlpha { alpha })
-    }
+    if alpha > 0.0 && alpha < 1.0 { Ok(()) } else { Err(Error::InvalidAlpha { alpha }) }
 }
 
 /// `floor((n + 1) alpha)` for `alpha` in `(0, 1)`.
@@ -64,11 +56,7 @@ pub fn conformal_rank(n: usize, alpha: f64) -> Result<usize> {
     check_alpha(alpha)?;
     let k = raw_rank(n, alpha);
     if k > n as u128 {
-        return Err(Error::CalibrationTooSmall {
-            n,
-            alpha,
-            required: min_calibration_size(alpha)?,
-        });
+        return Err(Error::CalibrationTooSmall { n, alpha, required: min_calibration_size(alpha)? });
     }
     // k <= n, so it fits a usize.
     Ok(k as usize)
@@ -115,10 +103,7 @@ mod tests {
             let need = min_calibration_size(alpha).unwrap() as usize;
             assert!(conformal_rank(need, alpha).is_ok(), "alpha {alpha}");
             if need > 0 {
-                assert!(matches!(
-                    conformal_rank(need - 1, alpha),
-                    Err(Error::CalibrationTooSmall { .. })
-                ));
+                assert!(matches!(conformal_rank(need - 1, alpha), Err(Error::CalibrationTooSmall { .. })));
             }
         }
     }
@@ -126,10 +111,7 @@ mod tests {
     #[test]
     fn bad_alpha() {
         for alpha in [0.0, 1.0, -0.1, 1.5, f64::NAN, f64::INFINITY] {
-            assert!(matches!(
-                conformal_rank(100, alpha),
-                Err(Error::InvalidAlpha { .. })
-            ));
+            assert!(matches!(conformal_rank(100, alpha), Err(Error::InvalidAlpha { .. })));
         }
     }
 }

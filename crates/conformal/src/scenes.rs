@@ -21,9 +21,7 @@ pub fn check_probability(index: usize, s: f64) -> Result<()> {
 /// # Errors
 /// The first offending element's error.
 pub fn check_probabilities(s: &[f64]) -> Result<()> {
-    s.iter()
-        .enumerate()
-        .try_for_each(|(i, &v)| check_probability(i, v))
+    s.iter().enumerate().try_for_each(|(i, &v)| check_probability(i, v))
 }
 
 /// Converts integer labels to `0`/`1` bytes.
@@ -48,10 +46,7 @@ pub fn labels_from_ints(values: &[i64]) -> Result<Vec<u8>> {
 /// [`Error::InvalidLabel`] for the first other value.
 pub fn check_labels(labels: &[u8]) -> Result<()> {
     match labels.iter().position(|&l| l > 1) {
-        Some(index) => Err(Error::InvalidLabel {
-            index,
-            label: i64::from(labels[index]),
-        }),
+        Some(index) => Err(Error::InvalidLabel { index, label: i64::from(labels[index]) }),
         None => Ok(()),
     }
 }
@@ -76,18 +71,10 @@ impl<'a> Scenes<'a> {
     /// [`Error::ScoreOutOfRange`], [`Error::InvalidLabel`] for bad values.
     pub fn new(s: &'a [f64], success: &'a [u8], n_cand: usize) -> Result<Self> {
         if n_cand == 0 {
-            return Err(Error::ShapeMismatch {
-                what: "candidates per scene",
-                expected: 1,
-                found: 0,
-            });
+            return Err(Error::ShapeMismatch { what: "candidates per scene", expected: 1, found: 0 });
         }
         if success.len() != s.len() {
-            return Err(Error::ShapeMismatch {
-                what: "labels (one per s)",
-                expected: s.len(),
-                found: success.len(),
-            });
+            return Err(Error::ShapeMismatch { what: "labels (one per s)", expected: s.len(), found: success.len() });
         }
         if !s.len().is_multiple_of(n_cand) {
             return Err(Error::ShapeMismatch {
@@ -132,8 +119,6 @@ impl<'a> Scenes<'a> {
 
     /// Iterator over scenes.
     pub fn iter(&self) -> impl Iterator<Item = (&'a [f64], &'a [u8])> + '_ {
-        self.s
-            .chunks_exact(self.n_cand)
-            .zip(self.success.chunks_exact(self.n_cand))
+        self.s.chunks_exact(self.n_cand).zip(self.success.chunks_exact(self.n_cand))
     }
 }

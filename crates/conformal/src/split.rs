@@ -21,11 +21,7 @@ pub fn score(s: f64, success: u8) -> f64 {
 /// [`Error::ScoreOutOfRange`], [`Error::InvalidLabel`] for bad values.
 pub fn pair_scores(s: &[f64], success: &[u8]) -> Result<Vec<f64>> {
     if s.len() != success.len() {
-        return Err(Error::ShapeMismatch {
-            what: "labels (one per s)",
-            expected: s.len(),
-            found: success.len(),
-        });
+        return Err(Error::ShapeMismatch { what: "labels (one per s)", expected: s.len(), found: success.len() });
     }
     check_probabilities(s)?;
     check_labels(success)?;
@@ -215,11 +211,7 @@ impl Filter {
     /// for bad `s`.
     pub fn filter(&self, s: &[f64]) -> Result<Vec<usize>> {
         check_probabilities(s)?;
-        Ok(s.iter()
-            .enumerate()
-            .filter(|&(_, &v)| self.accepts_unchecked(v))
-            .map(|(i, _)| i)
-            .collect())
+        Ok(s.iter().enumerate().filter(|&(_, &v)| self.accepts_unchecked(v)).map(|(i, _)| i).collect())
     }
 
     /// Whether a unit nonconformity score is covered (`score <= q_hat`): for a
@@ -256,26 +248,13 @@ impl Calibration {
         if scores.is_empty() {
             return Err(Error::EmptyCalibration);
         }
-        let admissible = |x: f64| {
-            x.is_finite() || (protocol == Protocol::SelectedAction && x == f64::NEG_INFINITY)
-        };
+        let admissible = |x: f64| x.is_finite() || (protocol == Protocol::SelectedAction && x == f64::NEG_INFINITY);
         if let Some(index) = scores.iter().position(|&x| !admissible(x)) {
-            return Err(Error::InadmissibleScore {
-                index,
-                value: scores[index],
-                protocol: protocol.as_str(),
-            });
+            return Err(Error::InadmissibleScore { index, value: scores[index], protocol: protocol.as_str() });
         }
         let rank = conformal_rank(scores.len(), alpha)?;
         scores.sort_unstable_by(f64::total_cmp);
-        Ok(Self {
-            alpha,
-            protocol,
-            scores,
-            rank,
-            seed: None,
-            bundle_hash: None,
-        })
+        Ok(Self { alpha, protocol, scores, rank, seed: None, bundle_hash: None })
     }
 
     /// Records the seed of the outcome-independent randomisation.
@@ -337,12 +316,7 @@ impl Calibration {
 
     /// The filter at the calibrated level.
     pub fn filter(&self) -> Filter {
-        Filter {
-            alpha_t: self.alpha,
-            q_hat: self.q_hat(),
-            regime: Regime::OrderStatistic,
-            rule: self.protocol.rule(),
-        }
+        Filter { alpha_t: self.alpha, q_hat: self.q_hat(), regime: Regime::OrderStatistic, rule: self.protocol.rule() }
     }
 
     /// The filter at any level `alpha_t` (an ACI level), in O(1) from the
@@ -370,11 +344,6 @@ impl Calibration {
                 (self.scores[k as usize - 1], Regime::OrderStatistic)
             }
         };
-        Ok(Filter {
-            alpha_t,
-            q_hat,
-            regime,
-            rule,
-        })
+        Ok(Filter { alpha_t, q_hat, regime, rule })
     }
 }

@@ -56,16 +56,8 @@ fn out_of_range_levels_fail_closed_and_recover() {
     // Errors every step drive alpha_t below 0: the full set {0,1}, nothing
     // accepted, no error (every label is covered), so alpha_t climbs back.
     let cal = calibration(100, 4);
-    let mut aci = Aci::with_config(
-        cal.clone(),
-        AciConfig {
-            target: 0.1,
-            gamma: 0.05,
-            alpha_1: None,
-            projection: None,
-        },
-    )
-    .unwrap();
+    let mut aci =
+        Aci::with_config(cal.clone(), AciConfig { target: 0.1, gamma: 0.05, alpha_1: None, projection: None }).unwrap();
     for _ in 0..3 {
         aci.update(true);
     }
@@ -78,16 +70,8 @@ fn out_of_range_levels_fail_closed_and_recover() {
     assert!(step.alpha_next > step.alpha_t);
 
     // Starting at alpha_1 >= 1: the empty set, every step an error, the level falls.
-    let mut aci = Aci::with_config(
-        cal,
-        AciConfig {
-            target: 0.1,
-            gamma: 0.05,
-            alpha_1: Some(1.02),
-            projection: None,
-        },
-    )
-    .unwrap();
+    let mut aci =
+        Aci::with_config(cal, AciConfig { target: 0.1, gamma: 0.05, alpha_1: Some(1.02), projection: None }).unwrap();
     let f = aci.filter();
     assert_eq!((f.regime, f.q_hat), (Regime::EmptySet, f64::NEG_INFINITY));
     assert!(f.filter(&[0.0, 0.5, 1.0]).unwrap().is_empty());
@@ -102,15 +86,7 @@ fn projection_clamps_and_reports() {
     let cal = calibration(100, 5);
     let mut aci = Aci::with_config(
         cal,
-        AciConfig {
-            target: 0.1,
-            gamma: 0.05,
-            alpha_1: None,
-            projection: Some(Projection {
-                lower: 0.05,
-                upper: 0.5,
-            }),
-        },
+        AciConfig { target: 0.1, gamma: 0.05, alpha_1: None, projection: Some(Projection { lower: 0.05, upper: 0.5 }) },
     )
     .unwrap();
     let step = aci.update(true);
@@ -130,16 +106,8 @@ fn projection_clamps_and_reports() {
 #[test]
 fn steps_serialise_for_logging() {
     let cal = calibration(100, 6);
-    let mut aci = Aci::with_config(
-        cal,
-        AciConfig {
-            target: 0.1,
-            gamma: 0.05,
-            alpha_1: Some(-0.2),
-            projection: None,
-        },
-    )
-    .unwrap();
+    let mut aci =
+        Aci::with_config(cal, AciConfig { target: 0.1, gamma: 0.05, alpha_1: Some(-0.2), projection: None }).unwrap();
     let step = aci.update(false);
     let text = serde_json::to_string(&step).unwrap();
     assert!(text.contains(r#""q_hat":"inf""#), "{text}");

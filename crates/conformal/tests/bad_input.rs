@@ -2,8 +2,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: panics are failures
 
 use conformal::{
-    Aci, AciConfig, Calibration, Calibrator, Error, OnePerScene, Projection, Protocol, Scenes,
-    SelectedAction, labels_from_ints, pair_scores,
+    Aci, AciConfig, Calibration, Calibrator, Error, OnePerScene, Projection, Protocol, Scenes, SelectedAction,
+    labels_from_ints, pair_scores,
 };
 
 fn small_calibration() -> Calibration {
@@ -16,36 +16,18 @@ fn non_finite_s() {
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
         let s = [0.2, 0.4, bad, 0.9];
         let y = [0, 1, 1, 0];
-        assert!(matches!(
-            Scenes::new(&s, &y, 2),
-            Err(Error::NonFiniteScore { index: 2, .. })
-        ));
-        assert!(matches!(
-            pair_scores(&s, &y),
-            Err(Error::NonFiniteScore { index: 2, .. })
-        ));
+        assert!(matches!(Scenes::new(&s, &y, 2), Err(Error::NonFiniteScore { index: 2, .. })));
+        assert!(matches!(pair_scores(&s, &y), Err(Error::NonFiniteScore { index: 2, .. })));
         let f = small_calibration().filter();
-        assert!(matches!(
-            f.filter(&s),
-            Err(Error::NonFiniteScore { index: 2, .. })
-        ));
+        assert!(matches!(f.filter(&s), Err(Error::NonFiniteScore { index: 2, .. })));
         assert!(matches!(f.accepts(bad), Err(Error::NonFiniteScore { .. })));
-        assert!(matches!(
-            f.prediction_set(bad),
-            Err(Error::NonFiniteScore { .. })
-        ));
+        assert!(matches!(f.prediction_set(bad), Err(Error::NonFiniteScore { .. })));
         let mut aci = Aci::new(small_calibration(), 0.01).unwrap();
-        assert!(matches!(
-            aci.observe_pair(bad, 1),
-            Err(Error::NonFiniteScore { .. })
-        ));
+        assert!(matches!(aci.observe_pair(bad, 1), Err(Error::NonFiniteScore { .. })));
         assert_eq!(aci.state().t, 0, "a refused observation is not a step");
     }
     let mut aci = Aci::new(small_calibration(), 0.01).unwrap();
-    assert!(matches!(
-        aci.observe_score(f64::NAN),
-        Err(Error::NonFiniteScore { .. })
-    ));
+    assert!(matches!(aci.observe_score(f64::NAN), Err(Error::NonFiniteScore { .. })));
 }
 
 #[test]
@@ -56,39 +38,18 @@ fn s_outside_unit_interval() {
         Scenes::new(&s, &y, 1),
         Err(Error::ScoreOutOfRange { index: 1, value }) if value == 1.5
     ));
-    assert!(matches!(
-        small_calibration().filter().accepts(-0.1),
-        Err(Error::ScoreOutOfRange { .. })
-    ));
+    assert!(matches!(small_calibration().filter().accepts(-0.1), Err(Error::ScoreOutOfRange { .. })));
 }
 
 #[test]
 fn labels_other_than_zero_or_one() {
     let s = [0.2, 0.4, 0.6];
-    assert!(matches!(
-        Scenes::new(&s, &[0, 2, 1], 1),
-        Err(Error::InvalidLabel { index: 1, label: 2 })
-    ));
-    assert!(matches!(
-        pair_scores(&s, &[1, 1, 255]),
-        Err(Error::InvalidLabel {
-            index: 2,
-            label: 255
-        })
-    ));
-    assert!(matches!(
-        labels_from_ints(&[1, 0, -1]),
-        Err(Error::InvalidLabel {
-            index: 2,
-            label: -1
-        })
-    ));
+    assert!(matches!(Scenes::new(&s, &[0, 2, 1], 1), Err(Error::InvalidLabel { index: 1, label: 2 })));
+    assert!(matches!(pair_scores(&s, &[1, 1, 255]), Err(Error::InvalidLabel { index: 2, label: 255 })));
+    assert!(matches!(labels_from_ints(&[1, 0, -1]), Err(Error::InvalidLabel { index: 2, label: -1 })));
     assert_eq!(labels_from_ints(&[1, 0, 1]).unwrap(), vec![1, 0, 1]);
     let mut aci = Aci::new(small_calibration(), 0.01).unwrap();
-    assert!(matches!(
-        aci.observe_pair(0.5, 3),
-        Err(Error::InvalidLabel { label: 3, .. })
-    ));
+    assert!(matches!(aci.observe_pair(0.5, 3), Err(Error::InvalidLabel { label: 3, .. })));
 }
 
 #[test]
@@ -98,19 +59,11 @@ fn alpha_outside_open_unit_interval() {
             Calibration::from_scores(Protocol::OnePerScene, vec![0.1; 100], alpha),
             Err(Error::InvalidAlpha { .. })
         ));
-        assert!(matches!(
-            conformal::conformal_rank(100, alpha),
-            Err(Error::InvalidAlpha { .. })
-        ));
+        assert!(matches!(conformal::conformal_rank(100, alpha), Err(Error::InvalidAlpha { .. })));
         assert!(matches!(
             Aci::with_config(
                 small_calibration(),
-                AciConfig {
-                    target: alpha,
-                    gamma: 0.01,
-                    alpha_1: None,
-                    projection: None
-                }
+                AciConfig { target: alpha, gamma: 0.01, alpha_1: None, projection: None }
             ),
             Err(Error::InvalidAlpha { .. })
         ));
@@ -120,32 +73,16 @@ fn alpha_outside_open_unit_interval() {
 #[test]
 fn gamma_not_positive() {
     for gamma in [0.0, -0.01, f64::NAN, f64::INFINITY] {
-        assert!(matches!(
-            Aci::new(small_calibration(), gamma),
-            Err(Error::InvalidGamma { .. })
-        ));
+        assert!(matches!(Aci::new(small_calibration(), gamma), Err(Error::InvalidGamma { .. })));
     }
 }
 
 #[test]
 fn bad_projection_and_initial_level() {
-    let cfg = |projection, alpha_1| AciConfig {
-        target: 0.1,
-        gamma: 0.01,
-        alpha_1,
-        projection,
-    };
-    for (lower, upper) in [
-        (0.5, 0.5),
-        (0.6, 0.1),
-        (f64::NAN, 0.5),
-        (0.0, f64::INFINITY),
-    ] {
+    let cfg = |projection, alpha_1| AciConfig { target: 0.1, gamma: 0.01, alpha_1, projection };
+    for (lower, upper) in [(0.5, 0.5), (0.6, 0.1), (f64::NAN, 0.5), (0.0, f64::INFINITY)] {
         assert!(matches!(
-            Aci::with_config(
-                small_calibration(),
-                cfg(Some(Projection { lower, upper }), None)
-            ),
+            Aci::with_config(small_calibration(), cfg(Some(Projection { lower, upper }), None)),
             Err(Error::InvalidProjection { .. })
         ));
     }
@@ -157,39 +94,17 @@ fn bad_projection_and_initial_level() {
 
 #[test]
 fn empty_calibration_set() {
-    assert!(matches!(
-        Calibration::from_scores(Protocol::OnePerScene, vec![], 0.1),
-        Err(Error::EmptyCalibration)
-    ));
+    assert!(matches!(Calibration::from_scores(Protocol::OnePerScene, vec![], 0.1), Err(Error::EmptyCalibration)));
     let empty = Scenes::new(&[], &[], 8).unwrap();
-    assert!(matches!(
-        OnePerScene { seed: 1 }.calibrate(&empty, 0.1),
-        Err(Error::EmptyCalibration)
-    ));
-    assert!(matches!(
-        SelectedAction.calibrate(&empty, 0.1),
-        Err(Error::EmptyCalibration)
-    ));
+    assert!(matches!(OnePerScene { seed: 1 }.calibrate(&empty, 0.1), Err(Error::EmptyCalibration)));
+    assert!(matches!(SelectedAction.calibrate(&empty, 0.1), Err(Error::EmptyCalibration)));
 }
 
 #[test]
 fn shapes_and_inadmissible_scores() {
-    assert!(matches!(
-        Scenes::new(&[0.5; 5], &[1; 4], 1),
-        Err(Error::ShapeMismatch {
-            expected: 5,
-            found: 4,
-            ..
-        })
-    ));
-    assert!(matches!(
-        Scenes::new(&[0.5; 5], &[1; 5], 2),
-        Err(Error::ShapeMismatch { .. })
-    ));
-    assert!(matches!(
-        Scenes::new(&[0.5; 4], &[1; 4], 0),
-        Err(Error::ShapeMismatch { .. })
-    ));
+    assert!(matches!(Scenes::new(&[0.5; 5], &[1; 4], 1), Err(Error::ShapeMismatch { expected: 5, found: 4, .. })));
+    assert!(matches!(Scenes::new(&[0.5; 5], &[1; 5], 2), Err(Error::ShapeMismatch { .. })));
+    assert!(matches!(Scenes::new(&[0.5; 4], &[1; 4], 0), Err(Error::ShapeMismatch { .. })));
     let mut scores = vec![0.3; 30];
     scores[7] = f64::NEG_INFINITY;
     assert!(matches!(

@@ -7,11 +7,7 @@ use conformal::{Calibration, Error, Protocol};
 
 fn field_error(text: &str) -> (String, String) {
     match Calibration::from_json_str(text, "bundle/calibration.json") {
-        Err(Error::CalibrationField {
-            path,
-            field,
-            reason,
-        }) => {
+        Err(Error::CalibrationField { path, field, reason }) => {
             assert_eq!(path, Path::new("bundle/calibration.json"));
             (field, reason)
         }
@@ -21,14 +17,11 @@ fn field_error(text: &str) -> (String, String) {
 
 #[test]
 fn writes_the_design_fields() {
-    let cal = Calibration::from_scores(
-        Protocol::OnePerScene,
-        vec![0.3, 0.1, 0.2, 0.7, 0.05, 0.6, 0.4, 0.9, 0.8, 0.15],
-        0.1,
-    )
-    .unwrap()
-    .with_seed(Some(42))
-    .with_bundle_hash(Some("sha256:00ff".into()));
+    let cal =
+        Calibration::from_scores(Protocol::OnePerScene, vec![0.3, 0.1, 0.2, 0.7, 0.05, 0.6, 0.4, 0.9, 0.8, 0.15], 0.1)
+            .unwrap()
+            .with_seed(Some(42))
+            .with_bundle_hash(Some("sha256:00ff".into()));
     let v: serde_json::Value = serde_json::from_str(&cal.to_json_string()).unwrap();
     assert_eq!(v["alpha"], 0.1);
     assert_eq!(v["protocol"], "one-per-scene");
@@ -36,16 +29,8 @@ fn writes_the_design_fields() {
     assert_eq!(v["n"], 10);
     assert_eq!(v["bundle_hash"], "sha256:00ff");
     assert_eq!(v["seed"], 42);
-    let scores: Vec<f64> = v["scores"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
-    assert_eq!(
-        scores,
-        vec![0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.7, 0.8, 0.9]
-    );
+    let scores: Vec<f64> = v["scores"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    assert_eq!(scores, vec![0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.7, 0.8, 0.9]);
 
     let all = Calibration::from_scores(Protocol::AllPairs, vec![0.5; 20], 0.1).unwrap();
     let v: serde_json::Value = serde_json::from_str(&all.to_json_string()).unwrap();
@@ -55,18 +40,7 @@ fn writes_the_design_fields() {
 
     let sel = Calibration::from_scores(
         Protocol::SelectedAction,
-        vec![
-            f64::NEG_INFINITY,
-            0.5,
-            0.2,
-            0.9,
-            0.3,
-            0.1,
-            0.4,
-            0.6,
-            0.7,
-            0.8,
-        ],
+        vec![f64::NEG_INFINITY, 0.5, 0.2, 0.9, 0.3, 0.1, 0.4, 0.6, 0.7, 0.8],
         0.1,
     )
     .unwrap();
@@ -99,11 +73,23 @@ fn field_errors_name_the_field() {
         (r#"{"alpha": 0.2, "n": 4, "scores": [0.1, 0.2, 0.3, 0.4]}"#.to_string(), "protocol"),
         (r#"{"alpha": 0.2, "protocol": "pairs", "n": 4, "scores": [0.1, 0.2, 0.3, 0.4]}"#.to_string(), "protocol"),
         (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": -4, "scores": [0.1, 0.2, 0.3, 0.4]}"#.to_string(), "n"),
-        (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 5, "scores": [0.1, 0.2, 0.3, 0.4]}"#.to_string(), "scores"),
+        (
+            r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 5, "scores": [0.1, 0.2, 0.3, 0.4]}"#.to_string(),
+            "scores",
+        ),
         (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 4, "scores": 7}"#.to_string(), "scores"),
-        (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 4, "scores": [0.1, 0.3, 0.2, 0.4]}"#.to_string(), "scores[2]"),
-        (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 4, "scores": [0.1, 0.2, null, 0.4]}"#.to_string(), "scores[2]"),
-        (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 4, "scores": ["-inf", 0.2, 0.3, 0.4]}"#.to_string(), "scores[0]"),
+        (
+            r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 4, "scores": [0.1, 0.3, 0.2, 0.4]}"#.to_string(),
+            "scores[2]",
+        ),
+        (
+            r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 4, "scores": [0.1, 0.2, null, 0.4]}"#.to_string(),
+            "scores[2]",
+        ),
+        (
+            r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 4, "scores": ["-inf", 0.2, 0.3, 0.4]}"#.to_string(),
+            "scores[0]",
+        ),
         (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 3, "scores": [0.1, 0.2, 0.3]}"#.to_string(), "n"),
         (r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 0, "scores": []}"#.to_string(), "n"),
         (format!(r#"{{"alpha": 0.2, {ok}, "bundle_hash": 3}}"#), "bundle_hash"),
@@ -116,13 +102,8 @@ fn field_errors_name_the_field() {
         assert_eq!(got, field, "{text}: {reason}");
     }
     // The refusal rule applies to files too: n = 3 cannot support alpha = 0.2.
-    let (_, reason) = field_error(
-        r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 3, "scores": [0.1, 0.2, 0.3]}"#,
-    );
-    assert!(
-        reason.contains("needs n >= ceil(1/alpha - 1) = 4"),
-        "{reason}"
-    );
+    let (_, reason) = field_error(r#"{"alpha": 0.2, "protocol": "one-per-scene", "n": 3, "scores": [0.1, 0.2, 0.3]}"#);
+    assert!(reason.contains("needs n >= ceil(1/alpha - 1) = 4"), "{reason}");
 }
 
 #[test]
@@ -139,8 +120,5 @@ fn io_and_json_errors_name_the_file() {
         other => panic!("{other:?}"),
     }
     let cal = Calibration::from_scores(Protocol::OnePerScene, vec![0.5; 10], 0.1).unwrap();
-    assert!(matches!(
-        cal.write_json(missing),
-        Err(Error::CalibrationIo { .. })
-    ));
+    assert!(matches!(cal.write_json(missing), Err(Error::CalibrationIo { .. })));
 }

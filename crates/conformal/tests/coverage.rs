@@ -59,8 +59,7 @@ fn coverage_is_marginally_exact() {
                 // accepted candidate fails. It must equal "E > q_hat".
                 let report = evaluate(&cal.filter(), &test_scenes).unwrap();
                 let failing = scene_test.len() - scene_test.partition_point(|&x| x <= cal.q_hat());
-                let failing_direct =
-                    (report.accepted_failure_rate * N_TEST as f64).round() as usize;
+                let failing_direct = (report.accepted_failure_rate * N_TEST as f64).round() as usize;
                 assert_eq!(failing_direct, failing, "draw {draw} alpha {alpha}");
                 sel_act[j] += 1.0 - report.abstention_rate;
             }
@@ -78,18 +77,9 @@ fn coverage_is_marginally_exact() {
             mean - expected,
             sel_act[j] / 10.0
         );
-        assert!(
-            (mean - expected).abs() <= 0.003,
-            "alpha {alpha}: mean coverage {mean} vs exact {expected}"
-        );
-        assert!(
-            fail <= alpha + 0.003,
-            "alpha {alpha}: selected-action failure {fail}"
-        );
+        assert!((mean - expected).abs() <= 0.003, "alpha {alpha}: mean coverage {mean} vs exact {expected}");
+        assert!(fail <= alpha + 0.003, "alpha {alpha}: selected-action failure {fail}");
         // The guarantee is not vacuous: it is close to alpha, not far below.
-        assert!(
-            fail >= alpha - 0.02,
-            "alpha {alpha}: selected-action failure {fail}"
-        );
+        assert!(fail >= alpha - 0.02, "alpha {alpha}: selected-action failure {fail}");
     }
 }

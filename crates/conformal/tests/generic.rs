@@ -7,16 +7,12 @@ mod common;
 use common::{SplitMix64, simulate_noisy_scenes, simulate_scenes};
 use conformal::diagnostics::evaluate;
 use conformal::{
-    AllPairs, Calibration, Calibrator, Error, OnePerScene, PredictionSet, Protocol, Regime, Scenes,
-    SelectedAction, min_calibration_size,
+    AllPairs, Calibration, Calibrator, Error, OnePerScene, PredictionSet, Protocol, Regime, Scenes, SelectedAction,
+    min_calibration_size,
 };
 
 fn calibrators() -> Vec<Box<dyn Calibrator>> {
-    vec![
-        Box::new(OnePerScene { seed: 17 }),
-        Box::new(AllPairs),
-        Box::new(SelectedAction),
-    ]
+    vec![Box::new(OnePerScene { seed: 17 }), Box::new(AllPairs), Box::new(SelectedAction)]
 }
 
 fn for_each(f: impl Fn(&dyn Calibrator)) {
@@ -32,11 +28,7 @@ fn q_hat_is_the_rank_th_unit_score() {
         let (s, y) = simulate_scenes(&mut rng, 300, 4);
         let scenes = Scenes::new(&s, &y, 4).unwrap();
         let mut units = c.unit_scores(&scenes);
-        let expected_n = if c.protocol() == Protocol::AllPairs {
-            1200
-        } else {
-            300
-        };
+        let expected_n = if c.protocol() == Protocol::AllPairs { 1200 } else { 300 };
         assert_eq!(units.len(), expected_n);
         units.sort_by(f64::total_cmp);
         for alpha in [0.01, 0.05, 0.1, 0.25, 0.5, 0.9] {
@@ -84,18 +76,12 @@ fn refuses_below_min_size_for_every_calibrator() {
             ));
         }
         let empty = Scenes::new(&[], &[], 8).unwrap();
-        assert!(matches!(
-            c.calibrate(&empty, 0.1),
-            Err(Error::EmptyCalibration)
-        ));
+        assert!(matches!(c.calibrate(&empty, 0.1), Err(Error::EmptyCalibration)));
         let s = [0.5; 40];
         let y = [1_u8; 40];
         let scenes = Scenes::new(&s, &y, 1).unwrap();
         for alpha in [0.0, 1.0, -0.5, 2.0, f64::NAN, f64::INFINITY] {
-            assert!(matches!(
-                c.calibrate(&scenes, alpha),
-                Err(Error::InvalidAlpha { .. })
-            ));
+            assert!(matches!(c.calibrate(&scenes, alpha), Err(Error::InvalidAlpha { .. })));
         }
     });
 }
@@ -113,10 +99,8 @@ fn guarantee_event_is_unit_score_below_q_hat() {
             let units = c.unit_scores(&Scenes::new(scene_s, scene_y, 8).unwrap());
             match c.protocol() {
                 Protocol::SelectedAction => {
-                    let accepted_failure = scene_s
-                        .iter()
-                        .zip(scene_y)
-                        .any(|(&v, &l)| l == 0 && filter.accepts(v).unwrap());
+                    let accepted_failure =
+                        scene_s.iter().zip(scene_y).any(|(&v, &l)| l == 0 && filter.accepts(v).unwrap());
                     assert_eq!(filter.covers(units[0]), !accepted_failure);
                 }
                 _ => {
@@ -141,9 +125,7 @@ fn empirically_valid_on_exchangeable_scenes() {
             let (draws, mut mean) = (60, 0.0);
             for _ in 0..draws {
                 let (s, y) = simulate_scenes(&mut rng, 300, 8);
-                let cal = c
-                    .calibrate(&Scenes::new(&s, &y, 8).unwrap(), alpha)
-                    .unwrap();
+                let cal = c.calibrate(&Scenes::new(&s, &y, 8).unwrap(), alpha).unwrap();
                 let (ts, ty) = simulate_scenes(&mut rng, 4000, 8);
                 let units = c.unit_scores(&Scenes::new(&ts, &ty, 8).unwrap());
                 let q = cal.q_hat();
@@ -189,10 +171,7 @@ fn fail_closed_levels_accept_nothing() {
             }
         }
         for alpha_t in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            assert!(matches!(
-                cal.filter_at(alpha_t),
-                Err(Error::InvalidLevel { .. })
-            ));
+            assert!(matches!(cal.filter_at(alpha_t), Err(Error::InvalidLevel { .. })));
         }
     });
 }
@@ -206,10 +185,8 @@ fn calibration_json_round_trips_bit_exact() {
         // 4 candidates and high success: some scenes have no failure (-inf).
         let (s, _) = simulate_scenes(&mut rng, 500, 4);
         let y: Vec<u8> = s.iter().map(|&p| rng.bernoulli(p.sqrt())).collect();
-        let cal = c
-            .calibrate(&Scenes::new(&s, &y, 4).unwrap(), 0.07)
-            .unwrap()
-            .with_bundle_hash(Some("sha256:abc".into()));
+        let cal =
+            c.calibrate(&Scenes::new(&s, &y, 4).unwrap(), 0.07).unwrap().with_bundle_hash(Some("sha256:abc".into()));
         let path = dir.join(format!("{}.json", c.protocol()));
         cal.write_json(&path).unwrap();
         let back = Calibration::read_json(&path).unwrap();

@@ -43,11 +43,7 @@ fn check(n: usize, alpha: f64) {
             assert!(k <= n as u128);
         }
         Err(Error::CalibrationTooSmall { required, .. }) => {
-            assert_eq!(
-                k,
-                n as u128 + 1,
-                "refused n {n} alpha {alpha} with rank {k}"
-            );
+            assert_eq!(k, n as u128 + 1, "refused n {n} alpha {alpha} with rank {k}");
             assert_eq!(u128::from(required), reference_min_n(alpha));
             assert!((n as u128) < reference_min_n(alpha));
         }
@@ -60,10 +56,7 @@ fn rank_exact_exhaustive_grid() {
     // Every n <= 2000 against every alpha = i/1000.
     for i in 1..1000 {
         let alpha = f64::from(i) / 1000.0;
-        assert_eq!(
-            u128::from(min_calibration_size(alpha).unwrap()),
-            reference_min_n(alpha)
-        );
+        assert_eq!(u128::from(min_calibration_size(alpha).unwrap()), reference_min_n(alpha));
         for n in 0..=2000 {
             check(n, alpha);
         }

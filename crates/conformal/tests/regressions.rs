@@ -5,8 +5,8 @@ mod common;
 
 use common::{SplitMix64, simulate_scenes};
 use conformal::{
-    Aci, AciConfig, Calibration, Calibrator, Error, OnePerScene, PredictionSet, Protocol, Regime,
-    Scenes, conformal_rank, score,
+    Aci, AciConfig, Calibration, Calibrator, Error, OnePerScene, PredictionSet, Protocol, Regime, Scenes,
+    conformal_rank, score,
 };
 
 /// numpy's default `np.quantile(x, q)` ("linear", type 7): `h = (n-1) q`,
@@ -55,14 +55,8 @@ fn quantile_is_order_statistic() {
     cov_interp /= f64::from(draws);
     // Exact expectations: 18/20 = 0.9 and 0.8 * 17/20 + 0.2 * 18/20 = 0.86;
     // the standard error of each mean is about 0.001.
-    assert!(
-        (cov_order - 0.9).abs() < 0.005,
-        "order statistic {cov_order}"
-    );
-    assert!(
-        (cov_interp - 0.86).abs() < 0.005,
-        "interpolated {cov_interp}"
-    );
+    assert!((cov_order - 0.9).abs() < 0.005, "order statistic {cov_order}");
+    assert!((cov_interp - 0.86).abs() < 0.005, "interpolated {cov_interp}");
     assert!(cov_interp < 0.9 - 0.03, "interpolation under-covers");
 
     // The two-step form (level ceil((n+1)(1-alpha))/n, then numpy "higher")
@@ -84,11 +78,7 @@ fn refuses_small_calibration() {
     for (alpha, required) in [(0.1, 9_usize), (0.05, 19), (0.2, 4), (0.02, 49)] {
         let short: Vec<f64> = (0..required - 1).map(|i| i as f64 / 100.0).collect();
         match Calibration::from_scores(Protocol::OnePerScene, short, alpha) {
-            Err(Error::CalibrationTooSmall {
-                n,
-                alpha: a,
-                required: r,
-            }) => {
+            Err(Error::CalibrationTooSmall { n, alpha: a, required: r }) => {
                 assert_eq!(n, required - 1);
                 assert_eq!(a, alpha);
                 assert_eq!(r, required as u64);
@@ -108,11 +98,7 @@ fn refuses_small_calibration() {
     let scenes = Scenes::new(&s, &y, 1).unwrap();
     assert!(matches!(
         OnePerScene { seed: 0 }.calibrate(&scenes, 0.1),
-        Err(Error::CalibrationTooSmall {
-            n: 8,
-            required: 9,
-            ..
-        })
+        Err(Error::CalibrationTooSmall { n: 8, required: 9, .. })
     ));
 }
 
@@ -152,10 +138,7 @@ fn singleton_not_upper_test() {
     }
     assert_eq!(band, 351);
     // Filtering candidates: only the confident one passes.
-    assert_eq!(
-        filter.filter(&[0.5, 0.32, 0.68, 0.69, 0.95]).unwrap(),
-        vec![3, 4]
-    );
+    assert_eq!(filter.filter(&[0.5, 0.32, 0.68, 0.69, 0.95]).unwrap(), vec![3, 4]);
 }
 
 /// Streams (s, y) where the world has become more predictable than the
@@ -184,16 +167,8 @@ fn aci_anchored_target() {
     let stream: Vec<(f64, u8)> = (0..t_max).map(|t| drifting_stream(&mut rng, t)).collect();
 
     // Anchored recursion (the library).
-    let mut aci = Aci::with_config(
-        cal.clone(),
-        AciConfig {
-            target: 0.1,
-            gamma,
-            alpha_1: None,
-            projection: None,
-        },
-    )
-    .unwrap();
+    let mut aci =
+        Aci::with_config(cal.clone(), AciConfig { target: 0.1, gamma, alpha_1: None, projection: None }).unwrap();
     let mut anchored_cov = Vec::with_capacity(t_max);
     let mut last = None;
     for &(s, y) in &stream {
@@ -215,10 +190,7 @@ fn aci_anchored_target() {
     assert!((last.mean_err - 0.1 - last.anchor_gap).abs() < 1e-9);
     assert!(bound < 0.01, "bound {bound}");
     let late_anchored = anchored_cov[1000..].iter().filter(|&&c| c).count() as f64 / 1000.0;
-    assert!(
-        (late_anchored - 0.9).abs() < 0.03,
-        "anchored late coverage {late_anchored}"
-    );
+    assert!((late_anchored - 0.9).abs() < 0.03, "anchored late coverage {late_anchored}");
 
     // Mutating target: alpha_{t+1} = alpha_t + gamma (alpha_t - err_t).
     let mut alpha_t = 0.1_f64;
@@ -230,16 +202,12 @@ fn aci_anchored_target() {
         alpha_t += gamma * (alpha_t - f64::from(u8::from(err)));
     }
     let window = 50;
-    let collapse = (window..=t_max).find(|&t| {
-        mutating_cov[t - window..t].iter().filter(|&&c| c).count() as f64 / (window as f64) < 0.05
-    });
+    let collapse = (window..=t_max)
+        .find(|&t| mutating_cov[t - window..t].iter().filter(|&&c| c).count() as f64 / (window as f64) < 0.05);
     let collapse = collapse.expect("mutating target never collapsed");
     assert!(collapse <= 600, "collapsed only at step {collapse}");
     let late_mutating = mutating_cov[1000..].iter().filter(|&&c| c).count() as f64 / 1000.0;
-    assert!(
-        late_mutating <= 0.01,
-        "mutating late coverage {late_mutating}"
-    );
+    assert!(late_mutating <= 0.01, "mutating late coverage {late_mutating}");
     // It ran away past 1, where the filter fails closed with empty sets.
     assert!(alpha_t > 1.0);
     assert_eq!(cal.filter_at(alpha_t).unwrap().regime, Regime::EmptySet);

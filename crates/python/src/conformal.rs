@@ -8,9 +8,8 @@
 
 use conformal::diagnostics;
 use conformal::{
-    AcceptRule, Aci as RsAci, AciConfig, AciStep, AllPairs, Calibration as RsCalibration,
-    Calibrator, Error, Filter as RsFilter, OnePerScene, Projection, Protocol,
-    Regime, Scenes, SelectedAction,
+    AcceptRule, Aci as RsAci, AciConfig, AciStep, AllPairs, Calibration as RsCalibration, Calibrator, Error,
+    Filter as RsFilter, OnePerScene, Projection, Protocol, Regime, Scenes, SelectedAction,
 };
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArrayDyn};
 use pyo3::create_exception;
@@ -19,22 +18,87 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFrozenSet};
 
 create_exception!(outcome_bottleneck.conformal, ConformalError, PyValueError, "Base class of every conformal error.");
-create_exception!(outcome_bottleneck.conformal, NonFiniteScoreError, ConformalError, "A predicted probability s is NaN or infinite.");
-create_exception!(outcome_bottleneck.conformal, ScoreOutOfRangeError, ConformalError, "A predicted probability s lies outside [0, 1].");
-create_exception!(outcome_bottleneck.conformal, InvalidLabelError, ConformalError, "A success label is neither 0 nor 1.");
+create_exception!(
+    outcome_bottleneck.conformal,
+    NonFiniteScoreError,
+    ConformalError,
+    "A predicted probability s is NaN or infinite."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    ScoreOutOfRangeError,
+    ConformalError,
+    "A predicted probability s lies outside [0, 1]."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    InvalidLabelError,
+    ConformalError,
+    "A success label is neither 0 nor 1."
+);
 create_exception!(outcome_bottleneck.conformal, InvalidAlphaError, ConformalError, "alpha is not inside (0, 1).");
-create_exception!(outcome_bottleneck.conformal, InvalidLevelError, ConformalError, "An ACI level alpha_t is not finite.");
-create_exception!(outcome_bottleneck.conformal, InvalidGammaError, ConformalError, "The ACI step size gamma is not a finite number > 0.");
-create_exception!(outcome_bottleneck.conformal, InvalidProjectionError, ConformalError, "The ACI projection interval is not finite with lower < upper.");
+create_exception!(
+    outcome_bottleneck.conformal,
+    InvalidLevelError,
+    ConformalError,
+    "An ACI level alpha_t is not finite."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    InvalidGammaError,
+    ConformalError,
+    "The ACI step size gamma is not a finite number > 0."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    InvalidProjectionError,
+    ConformalError,
+    "The ACI projection interval is not finite with lower < upper."
+);
 create_exception!(outcome_bottleneck.conformal, EmptyCalibrationError, ConformalError, "The calibration set is empty.");
-create_exception!(outcome_bottleneck.conformal, EmptyInputError, ConformalError, "A diagnostic was asked of an empty input.");
-create_exception!(outcome_bottleneck.conformal, CalibrationTooSmallError, ConformalError, "n < ceil(1/alpha - 1): refused rather than clamped.");
-create_exception!(outcome_bottleneck.conformal, ShapeMismatchError, ConformalError, "Array lengths or shapes do not agree.");
-create_exception!(outcome_bottleneck.conformal, InvalidWindowError, ConformalError, "A window or segment length is 0 or longer than the sequence.");
-create_exception!(outcome_bottleneck.conformal, InadmissibleScoreError, ConformalError, "A calibration score is not admissible for its protocol.");
-create_exception!(outcome_bottleneck.conformal, CalibrationIoError, ConformalError, "calibration.json could not be read or written.");
+create_exception!(
+    outcome_bottleneck.conformal,
+    EmptyInputError,
+    ConformalError,
+    "A diagnostic was asked of an empty input."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    CalibrationTooSmallError,
+    ConformalError,
+    "n < ceil(1/alpha - 1): refused rather than clamped."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    ShapeMismatchError,
+    ConformalError,
+    "Array lengths or shapes do not agree."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    InvalidWindowError,
+    ConformalError,
+    "A window or segment length is 0 or longer than the sequence."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    InadmissibleScoreError,
+    ConformalError,
+    "A calibration score is not admissible for its protocol."
+);
+create_exception!(
+    outcome_bottleneck.conformal,
+    CalibrationIoError,
+    ConformalError,
+    "calibration.json could not be read or written."
+);
 create_exception!(outcome_bottleneck.conformal, CalibrationJsonError, ConformalError, "calibration.json is not JSON.");
-create_exception!(outcome_bottleneck.conformal, CalibrationFieldError, ConformalError, "A calibration.json field is missing, mistyped or inconsistent.");
+create_exception!(
+    outcome_bottleneck.conformal,
+    CalibrationFieldError,
+    ConformalError,
+    "A calibration.json field is missing, mistyped or inconsistent."
+);
 
 /// Maps each `conformal::Error` variant to its exception class.
 fn to_py(e: Error) -> PyErr {
@@ -62,11 +126,7 @@ fn to_py(e: Error) -> PyErr {
 fn type_name(obj: &Bound<'_, PyAny>) -> String {
     match obj.getattr("dtype").and_then(|d| d.str()) {
         Ok(d) => format!("dtype {d}"),
-        Err(_) => obj
-            .get_type()
-            .name()
-            .map(|n| n.to_string())
-            .unwrap_or_else(|_| "unknown".into()),
+        Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "unknown".into()),
     }
 }
 
@@ -150,11 +210,7 @@ impl SceneData {
             }));
         }
         let y = labels(success, &shape)?;
-        Ok(Self {
-            s,
-            y,
-            n_cand: shape[1],
-        })
+        Ok(Self { s, y, n_cand: shape[1] })
     }
 
     fn scenes(&self) -> PyResult<Scenes<'_>> {
@@ -219,9 +275,7 @@ fn scores<'py>(
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let (shape, s) = floats(s, "s")?;
     let y = labels(success, &shape)?;
-    Ok(conformal::pair_scores(&s, &y)
-        .map_err(to_py)?
-        .into_pyarray(py))
+    Ok(conformal::pair_scores(&s, &y).map_err(to_py)?.into_pyarray(py))
 }
 
 /// The candidate index one-per-scene picks in each scene (seeded ChaCha8).
@@ -233,17 +287,9 @@ fn one_per_scene_choices<'py>(
     seed: u64,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
     if n_cand == 0 {
-        return Err(to_py(Error::ShapeMismatch {
-            what: "candidates per scene",
-            expected: 1,
-            found: 0,
-        }));
+        return Err(to_py(Error::ShapeMismatch { what: "candidates per scene", expected: 1, found: 0 }));
     }
-    let v: Vec<i64> = OnePerScene { seed }
-        .choices(n_scenes, n_cand)
-        .into_iter()
-        .map(|j| j as i64)
-        .collect();
+    let v: Vec<i64> = OnePerScene { seed }.choices(n_scenes, n_cand).into_iter().map(|j| j as i64).collect();
     Ok(v.into_pyarray(py))
 }
 
@@ -306,8 +352,7 @@ impl Calibration {
     #[staticmethod]
     fn from_scores(protocol: &str, scores: &Bound<'_, PyAny>, alpha: f64) -> PyResult<Self> {
         let (_, scores) = floats(scores, "scores")?;
-        let inner =
-            RsCalibration::from_scores(protocol_arg(protocol)?, scores, alpha).map_err(to_py)?;
+        let inner = RsCalibration::from_scores(protocol_arg(protocol)?, scores, alpha).map_err(to_py)?;
         Ok(Self { inner })
     }
 
@@ -325,41 +370,27 @@ impl Calibration {
 
     /// Every pair (descriptive only); s, success: (S, n_cand).
     #[staticmethod]
-    fn all_pairs(
-        py: Python<'_>,
-        s: &Bound<'_, PyAny>,
-        success: &Bound<'_, PyAny>,
-        alpha: f64,
-    ) -> PyResult<Self> {
+    fn all_pairs(py: Python<'_>, s: &Bound<'_, PyAny>, success: &Bound<'_, PyAny>, alpha: f64) -> PyResult<Self> {
         calibrate(py, Protocol::AllPairs, None, s, success, alpha)
     }
 
     /// Max of s over each scene's failing candidates; s, success: (S, n_cand).
     #[staticmethod]
-    fn selected_action(
-        py: Python<'_>,
-        s: &Bound<'_, PyAny>,
-        success: &Bound<'_, PyAny>,
-        alpha: f64,
-    ) -> PyResult<Self> {
+    fn selected_action(py: Python<'_>, s: &Bound<'_, PyAny>, success: &Bound<'_, PyAny>, alpha: f64) -> PyResult<Self> {
         calibrate(py, Protocol::SelectedAction, None, s, success, alpha)
     }
 
     /// Reads calibration.json.
     #[staticmethod]
     fn read(path: std::path::PathBuf) -> PyResult<Self> {
-        Ok(Self {
-            inner: RsCalibration::read_json(&path).map_err(to_py)?,
-        })
+        Ok(Self { inner: RsCalibration::read_json(&path).map_err(to_py)? })
     }
 
     /// Parses calibration.json text (`path` only names the file in errors).
     #[staticmethod]
     #[pyo3(signature = (text, path = "<string>"))]
     fn from_json(text: &str, path: &str) -> PyResult<Self> {
-        Ok(Self {
-            inner: RsCalibration::from_json_str(text, path).map_err(to_py)?,
-        })
+        Ok(Self { inner: RsCalibration::from_json_str(text, path).map_err(to_py)? })
     }
 
     /// Writes calibration.json.
@@ -375,9 +406,7 @@ impl Calibration {
     /// A copy with the bundle hash recorded.
     #[pyo3(signature = (bundle_hash))]
     fn with_bundle_hash(&self, bundle_hash: Option<String>) -> Self {
-        Self {
-            inner: self.inner.clone().with_bundle_hash(bundle_hash),
-        }
+        Self { inner: self.inner.clone().with_bundle_hash(bundle_hash) }
     }
 
     /// The calibrated level.
@@ -499,11 +528,7 @@ impl Filter {
     }
 
     /// Pass/fail for each candidate (any shape), as a bool array (flattened).
-    fn accept_mask<'py>(
-        &self,
-        py: Python<'py>,
-        s: &Bound<'py, PyAny>,
-    ) -> PyResult<Bound<'py, PyArray1<bool>>> {
+    fn accept_mask<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         let (_, s) = floats(s, "s")?;
         conformal::check_probabilities(&s).map_err(to_py)?;
         let mask: Vec<bool> = s.iter().map(|&v| self.inner.accepts_unchecked(v)).collect();
@@ -511,19 +536,9 @@ impl Filter {
     }
 
     /// Indices of the candidates that pass (empty: abstain).
-    fn filter<'py>(
-        &self,
-        py: Python<'py>,
-        s: &Bound<'py, PyAny>,
-    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    fn filter<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<i64>>> {
         let (_, s) = floats(s, "s")?;
-        let idx: Vec<i64> = self
-            .inner
-            .filter(&s)
-            .map_err(to_py)?
-            .into_iter()
-            .map(|i| i as i64)
-            .collect();
+        let idx: Vec<i64> = self.inner.filter(&s).map_err(to_py)?.into_iter().map(|i| i as i64).collect();
         Ok(idx.into_pyarray(py))
     }
 
@@ -583,9 +598,7 @@ impl Aci {
             alpha_1,
             projection: projection.map(|(lower, upper)| Projection { lower, upper }),
         };
-        Ok(Self {
-            inner: RsAci::with_config(calibration.inner.clone(), config).map_err(to_py)?,
-        })
+        Ok(Self { inner: RsAci::with_config(calibration.inner.clone(), config).map_err(to_py)? })
     }
 
     /// The level the next step uses.
@@ -602,9 +615,7 @@ impl Aci {
 
     /// The filter at the current level.
     fn filter(&self) -> Filter {
-        Filter {
-            inner: self.inner.filter(),
-        }
+        Filter { inner: self.inner.filter() }
     }
 
     /// One step with a given miscoverage indicator; returns the step as a dict.
@@ -620,12 +631,7 @@ impl Aci {
     }
 
     /// One step with a labelled pair: err = success not in C(s).
-    fn observe_pair<'py>(
-        &mut self,
-        py: Python<'py>,
-        s: f64,
-        success: i64,
-    ) -> PyResult<Bound<'py, PyDict>> {
+    fn observe_pair<'py>(&mut self, py: Python<'py>, s: f64, success: i64) -> PyResult<Bound<'py, PyDict>> {
         let y = conformal::labels_from_ints(&[success]).map_err(to_py)?;
         let step = self.inner.observe_pair(s, y[0]).map_err(to_py)?;
         step_dict(py, &step)
@@ -655,8 +661,7 @@ fn marginal_coverage(covered: &Bound<'_, PyAny>) -> PyResult<f64> {
 /// (worst coverage over windows of length `window`, start index of that window).
 #[pyfunction]
 fn worst_window_coverage(covered: &Bound<'_, PyAny>, window: usize) -> PyResult<(f64, usize)> {
-    let w = diagnostics::worst_window_coverage(&bools(covered, "covered")?, window)
-        .map_err(to_py)?;
+    let w = diagnostics::worst_window_coverage(&bools(covered, "covered")?, window).map_err(to_py)?;
     Ok((w.worst, w.start))
 }
 
@@ -667,8 +672,7 @@ fn segment_coverage<'py>(
     covered: &Bound<'py, PyAny>,
     segment_len: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let seg = diagnostics::segment_coverage(&bools(covered, "covered")?, segment_len)
-        .map_err(to_py)?;
+    let seg = diagnostics::segment_coverage(&bools(covered, "covered")?, segment_len).map_err(to_py)?;
     let d = PyDict::new(py);
     d.set_item("per_segment", seg.per_segment.into_pyarray(py))?;
     d.set_item("mean", seg.mean)?;

@@ -27,11 +27,7 @@ impl SplitMix64 {
 /// Exchangeable scenes with a scene effect: scene difficulty u ~ U(0,1),
 /// candidate quality v ~ U(0,1), true success probability p = (u + v)/2, a
 /// calibrated predictor s = p, label ~ Bernoulli(p). Row-major `(S, n_cand)`.
-pub fn simulate_scenes(
-    rng: &mut SplitMix64,
-    n_scenes: usize,
-    n_cand: usize,
-) -> (Vec<f64>, Vec<u8>) {
+pub fn simulate_scenes(rng: &mut SplitMix64, n_scenes: usize, n_cand: usize) -> (Vec<f64>, Vec<u8>) {
     let mut s = Vec::with_capacity(n_scenes * n_cand);
     let mut y = Vec::with_capacity(n_scenes * n_cand);
     for _ in 0..n_scenes {
@@ -47,11 +43,7 @@ pub fn simulate_scenes(
 
 /// A predictor that is miscalibrated (overconfident) yet exchangeable:
 /// s = clamp(p + 0.3 (w - 0.5)), w ~ U(0,1).
-pub fn simulate_noisy_scenes(
-    rng: &mut SplitMix64,
-    n_scenes: usize,
-    n_cand: usize,
-) -> (Vec<f64>, Vec<u8>) {
+pub fn simulate_noisy_scenes(rng: &mut SplitMix64, n_scenes: usize, n_cand: usize) -> (Vec<f64>, Vec<u8>) {
     let mut s = Vec::with_capacity(n_scenes * n_cand);
     let mut y = Vec::with_capacity(n_scenes * n_cand);
     for _ in 0..n_scenes {
