@@ -122,6 +122,14 @@ pub enum Error {
         /// What was passed.
         found: String,
     },
+    /// A scalar argument is out of its allowed range.
+    #[error("argument `{name}`: {message}")]
+    InvalidArgument {
+        /// The argument name.
+        name: &'static str,
+        /// Why the value is refused.
+        message: String,
+    },
     /// An input array holds NaN or infinity.
     #[error("input `{name}` has a non-finite value at flat index {index}")]
     NonFiniteInput {

@@ -27,11 +27,11 @@ use crate::kernels;
 
 /// One affine layer, `y = W x + b`, with `W` stored row-major (out x in).
 #[derive(Debug, Clone)]
-struct Dense {
-    weight: Vec<f32>,
-    bias: Vec<f32>,
-    n_in: usize,
-    n_out: usize,
+pub(crate) struct Dense {
+    pub(crate) weight: Vec<f32>,
+    pub(crate) bias: Vec<f32>,
+    pub(crate) n_in: usize,
+    pub(crate) n_out: usize,
 }
 
 impl Dense {
@@ -47,7 +47,7 @@ impl Dense {
     }
 
     /// `y = x W^T` for `rows` row-major inputs, then bias (and SiLU).
-    fn apply(&self, x: &[f32], rows: usize, y: &mut [f32], silu: bool) {
+    pub(crate) fn apply(&self, x: &[f32], rows: usize, y: &mut [f32], silu: bool) {
         let x = &x[..rows * self.n_in];
         let y = &mut y[..rows * self.n_out];
         let lhs = MatRef::from_row_major_slice(x, rows, self.n_in);
@@ -60,6 +60,16 @@ impl Dense {
         } else {
             kernels::add_bias(y, &self.bias);
         }
+    }
+
+    /// Reverse mode: `g_x = g_y W` for `rows` row-major output gradients.
+    pub(crate) fn backward(&self, g_y: &[f32], rows: usize, g_x: &mut [f32]) {
+        let g_y = &g_y[..rows * self.n_out];
+        let g_x = &mut g_x[..rows * self.n_in];
+        let lhs = MatRef::from_row_major_slice(g_y, rows, self.n_out);
+        let rhs = MatRef::from_row_major_slice(&self.weight, self.n_out, self.n_in);
+        let dst = MatMut::from_row_major_slice_mut(g_x, rows, self.n_in);
+        matmul(dst, Accum::Replace, lhs, rhs, 1.0_f32, Par::Seq);
     }
 }
 
@@ -84,11 +94,11 @@ fn grow(buf: &mut Vec<f32>, len: usize) {
 #[derive(Debug, Clone)]
 pub struct Head {
     spec: HeadSpec,
-    action: Vec<Dense>,
-    gamma: Dense,
-    beta: Dense,
-    trunk: Vec<Dense>,
-    out: Dense,
+    pub(crate) action: Vec<Dense>,
+    pub(crate) gamma: Dense,
+    pub(crate) beta: Dense,
+    pub(crate) trunk: Vec<Dense>,
+    pub(crate) out: Dense,
 }
 
 impl Head {

@@ -7,8 +7,10 @@ pub mod head;
 mod kernels;
 pub mod mixture;
 pub mod peak;
+pub mod tta;
 
 pub use bundle::{HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
 pub use error::{Error, Result};
 pub use head::{Head, Scratch};
 pub use mixture::{LogLik, Mixture, Outcome, d_marg, d_post, rng_for, sample_latents, success_moments};
+pub use tta::{Assimilation, Gaussian, HeadProbe, ProbeLikelihood, TtaConfig};

@@ -5,6 +5,7 @@
 
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn};
+use outcome_head::tta::{Gaussian, HeadProbe, TtaConfig, objective_grad};
 use outcome_head::{Error, Head as RsHead, LogLik, Outcome};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyTypeError, PyValueError};
@@ -23,6 +24,7 @@ create_exception!(outcome_bottleneck, DtypeMismatchError, HeadError, "A tensor i
 create_exception!(outcome_bottleneck, NonFiniteWeightError, HeadError, "A weight is NaN or infinite.");
 create_exception!(outcome_bottleneck, HashMismatchError, HeadError, "A file differs from its manifest.json hash.");
 create_exception!(outcome_bottleneck, InputShapeError, HeadError, "An input array has the wrong shape.");
+create_exception!(outcome_bottleneck, InvalidArgumentError, HeadError, "A scalar argument is out of range.");
 create_exception!(outcome_bottleneck, NonFiniteInputError, HeadError, "An input array holds NaN or infinity.");
 
 /// Maps each `outcome_head::Error` variant to its exception class.
@@ -41,9 +43,13 @@ fn to_py(e: Error) -> PyErr {
         Error::NonFiniteWeight { .. } => NonFiniteWeightError::new_err(msg),
         Error::HashMismatch { .. } => HashMismatchError::new_err(msg),
         Error::InputShape { .. } => InputShapeError::new_err(msg),
+        Error::InvalidArgument { .. } => InvalidArgumentError::new_err(msg),
         Error::NonFiniteInput { .. } => NonFiniteInputError::new_err(msg),
     }
 }
+
+/// A float32 numpy array handed back to Python.
+type F32Out<'py> = Bound<'py, PyArrayDyn<f32>>;
 
 /// A float array converted to f32, with its shape.
 struct F32Array {
@@ -107,6 +113,18 @@ impl Mixture {
     fn v<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         to_numpy(py, &[self.n_a], self.inner.v.clone())
     }
+}
+
+fn vec1(obj: &Bound<'_, PyAny>, name: &str, d: usize) -> PyResult<Vec<f32>> {
+    let a = f32_array(obj, name)?;
+    if a.shape != [d] {
+        return Err(shape_err(name, &format!("({d},)"), &a.shape));
+    }
+    Ok(a.data)
+}
+
+fn gaussian(mu: &Bound<'_, PyAny>, logvar: &Bound<'_, PyAny>, d: usize, what: [&str; 2]) -> PyResult<Gaussian> {
+    Ok(Gaussian { mu: vec1(mu, what[0], d)?, logvar: vec1(logvar, what[1], d)? })
 }
 
 /// An outcome head loaded from a bundle folder.
@@ -193,6 +211,71 @@ impl Head {
         let inner =
             py.detach(|| head.mixture(&mu.data, &logvar.data, &actions.data, k, seed, stream)).map_err(to_py)?;
         Ok(Mixture { k, n_a, d, inner })
+    }
+
+    /// The probe-assimilation objective of Eq. tta at q for explicit noise
+    /// `eps` (m, d), and its gradient: returns (loss, grad_mu, grad_logvar).
+    #[pyo3(signature = (prior_mu, prior_logvar, q_mu, q_logvar, eps, action, success, margin, slip, lambda_ = 1.0))]
+    #[allow(clippy::too_many_arguments)] // the Python signature: one argument per keyword
+    fn probe_gradient<'py>(
+        &self,
+        py: Python<'py>,
+        prior_mu: &Bound<'py, PyAny>,
+        prior_logvar: &Bound<'py, PyAny>,
+        q_mu: &Bound<'py, PyAny>,
+        q_logvar: &Bound<'py, PyAny>,
+        eps: &Bound<'py, PyAny>,
+        action: &Bound<'py, PyAny>,
+        success: bool,
+        margin: f32,
+        slip: f32,
+        lambda_: f32,
+    ) -> PyResult<(f64, F32Out<'py>, F32Out<'py>)> {
+        let d = self.inner.latent_dim();
+        let prior = gaussian(prior_mu, prior_logvar, d, ["prior_mu", "prior_logvar"])?;
+        let q = gaussian(q_mu, q_logvar, d, ["q_mu", "q_logvar"])?;
+        let eps = f32_array(eps, "eps")?;
+        if eps.shape.len() != 2 || eps.shape[1] != d {
+            return Err(shape_err("eps", &format!("(m, {d})"), &eps.shape));
+        }
+        let action = vec1(action, "action", 7)?;
+        let probe = HeadProbe::new(&self.inner, &action, Outcome { success, margin, slip }).map_err(to_py)?;
+        let g = objective_grad(&probe, &prior, &q, &eps.data, lambda_).map_err(to_py)?;
+        Ok((g.loss, to_numpy(py, &[d], g.grad_mu)?, to_numpy(py, &[d], g.grad_logvar)?))
+    }
+
+    /// Probe assimilation (Eq. tta) from the prior (mu, logvar) after the
+    /// probe `action` observed (success, margin, slip); returns
+    /// (mu', logvar', losses per step).
+    #[pyo3(signature = (mu, logvar, action, success, margin, slip, steps = 5, samples = 16, step_size = 0.05,
+                        trust_radius = 0.5, lambda_ = 1.0, seed = 0, stream = 0))]
+    #[allow(clippy::too_many_arguments)] // the Python signature: one argument per keyword
+    fn assimilate_probe<'py>(
+        &self,
+        py: Python<'py>,
+        mu: &Bound<'py, PyAny>,
+        logvar: &Bound<'py, PyAny>,
+        action: &Bound<'py, PyAny>,
+        success: bool,
+        margin: f32,
+        slip: f32,
+        steps: usize,
+        samples: usize,
+        step_size: f32,
+        trust_radius: f32,
+        lambda_: f32,
+        seed: u64,
+        stream: u64,
+    ) -> PyResult<(F32Out<'py>, F32Out<'py>, Vec<f64>)> {
+        let d = self.inner.latent_dim();
+        let prior = gaussian(mu, logvar, d, ["mu", "logvar"])?;
+        let action = vec1(action, "action", 7)?;
+        let cfg = TtaConfig { steps, samples, step_size, trust_radius, lambda: lambda_ };
+        let res = self
+            .inner
+            .assimilate_probe(&prior, &action, Outcome { success, margin, slip }, &cfg, seed, stream)
+            .map_err(to_py)?;
+        Ok((to_numpy(py, &[d], res.posterior.mu)?, to_numpy(py, &[d], res.posterior.logvar)?, res.losses))
     }
 }
 
@@ -294,6 +377,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("NonFiniteWeightError", py.get_type::<NonFiniteWeightError>())?;
     m.add("HashMismatchError", py.get_type::<HashMismatchError>())?;
     m.add("InputShapeError", py.get_type::<InputShapeError>())?;
+    m.add("InvalidArgumentError", py.get_type::<InvalidArgumentError>())?;
     m.add("NonFiniteInputError", py.get_type::<NonFiniteInputError>())?;
     Ok(())
 }

@@ -16,6 +16,7 @@ class DtypeMismatchError(HeadError): ...
 class NonFiniteWeightError(HeadError): ...
 class HashMismatchError(HeadError): ...
 class InputShapeError(HeadError): ...
+class InvalidArgumentError(HeadError): ...
 class NonFiniteInputError(HeadError): ...
 
 _F32 = npt.NDArray[np.float32]
@@ -43,6 +44,35 @@ class Head:
     def mixture(
         self, mu: _Float, logvar: _Float, actions: _Float, k: int, seed: int, stream: int = 0
     ) -> Mixture: ...
+    def probe_gradient(
+        self,
+        prior_mu: _Float,
+        prior_logvar: _Float,
+        q_mu: _Float,
+        q_logvar: _Float,
+        eps: _Float,
+        action: _Float,
+        success: bool,
+        margin: float,
+        slip: float,
+        lambda_: float = 1.0,
+    ) -> tuple[float, _F32, _F32]: ...
+    def assimilate_probe(
+        self,
+        mu: _Float,
+        logvar: _Float,
+        action: _Float,
+        success: bool,
+        margin: float,
+        slip: float,
+        steps: int = 5,
+        samples: int = 16,
+        step_size: float = 0.05,
+        trust_radius: float = 0.5,
+        lambda_: float = 1.0,
+        seed: int = 0,
+        stream: int = 0,
+    ) -> tuple[_F32, _F32, list[float]]: ...
 
 def sample_latents(mu: _Float, logvar: _Float, k: int, seed: int, stream: int = 0) -> _F32: ...
 def log_lik(
