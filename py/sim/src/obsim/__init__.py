@@ -1,6 +1,18 @@
 """outcome-bottleneck simulation package (``obsim``).
 
-The MuJoCo corpus generator, the synthetic oracle, and the closed-loop sensor
-node arrive with their issues; this package currently only reserves the name
-and its installation path (``make`` installs it editable into ``.venv``).
+The MuJoCo corpus generator of the two-tier physics stack (objects, scene
+prior, RGB-D camera ring, parallel-jaw lift rollouts, analytic margin labels
+through the wrench bindings) and the synthetic validation oracle. Modules:
+
+* :mod:`obsim.config`: ``configs/sim/*.toml`` (unknown keys rejected);
+* :mod:`obsim.objects`: the procedural corpus and the LIBERO reader;
+* :mod:`obsim.scene`, :mod:`obsim.gripper`, :mod:`obsim.rollout`: the MuJoCo tier;
+* :mod:`obsim.proposal`: target measure rho, proposal nu, weights;
+* :mod:`obsim.generate`, :mod:`obsim.dataset`, :mod:`obsim.report`: shards, loader, report;
+* :mod:`obsim.synthetic`: the closed-form oracle;
+* :mod:`obsim.cli`: the ``obsim`` command.
+
+Formats: ``docs/dataset.md``; design and measurements: ``docs/sim.md``.
 """
+
+__version__ = "0.1.0"

@@ -1,0 +1,90 @@
+"""The ``obsim`` command: ``generate``, ``report``, ``synthetic``.
+
+Errors a user can cause (unknown corpus, missing asset, bad configuration,
+a folder of another configuration) print one line ``obsim: error: ...`` and
+exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from obsim.config import ConfigError, load_config
+from obsim.objects import AssetError, CorpusError
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="obsim", description="outcome-bottleneck MuJoCo corpus and synthetic oracle"
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    g = sub.add_parser("generate", help="MuJoCo dataset shards (docs/dataset.md)")
+    g.add_argument("--corpus", default="procedural", help="'procedural' (default) or 'libero:DIR'")
+    g.add_argument("--config", required=True, help="configs/sim/tiny.toml or configs/sim/paper.toml")
+    g.add_argument("--out", required=True, help="output folder (resumed when it exists)")
+    g.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    g.add_argument("--shard", default="0/1", help="i/N: only the shards with global index i mod N")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    r = sub.add_parser("report", help="per-object rates, two-tier table, contact sheet")
+    r.add_argument("dir")
+    s = sub.add_parser("synthetic", help="synthetic-oracle dataset (DESIGN section 7)")
+    s.add_argument("--out", required=True)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--candidates", type=int, default=8)
+    s.add_argument("--train", type=int, default=8000)
+    s.add_argument("--val", type=int, default=1000)
+    s.add_argument("--cal", type=int, default=2000)
+    s.add_argument("--test", type=int, default=64000)
+    s.add_argument("--shard-size", type=int, default=8000)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``obsim`` script; returns the exit status."""
+    args = _parser().parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        if args.command == "generate":
+            from obsim.generate import GenerateError, generate, parse_shard
+
+            try:
+                cfg = load_config(args.config)
+                summary = generate(
+                    args.corpus,
+                    cfg,
+                    args.out,
+                    workers=args.workers,
+                    shard=parse_shard(args.shard),
+                    progress=not args.quiet,
+                )
+            except GenerateError as e:
+                raise ConfigError(str(e)) from None
+            print(json.dumps(summary))
+        elif args.command == "report":
+            from obsim.dataset import DatasetError
+            from obsim.report import report
+
+            try:
+                report(args.dir)
+            except DatasetError as e:
+                raise ConfigError(str(e)) from None
+        else:
+            from obsim.synthetic import generate_synthetic
+
+            folds = {"train": args.train, "val": args.val, "cal": args.cal, "test": args.test}
+            try:
+                path = generate_synthetic(args.out, folds, args.seed, args.candidates, args.shard_size)
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
+            print(json.dumps({"manifest": str(path)}))
+    except (ConfigError, CorpusError, AssetError) as e:
+        print(f"obsim: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

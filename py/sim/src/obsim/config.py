@@ -1,0 +1,338 @@
+"""Generator configuration: ``configs/sim/*.toml`` read into frozen dataclasses.
+
+Every table and key is checked: an unknown key, a missing key or an invalid
+value raises :class:`ConfigError` naming the file and the dotted key, so a typo
+never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+FOLD_NAMES = ("train", "val", "cal", "test")
+"""The dataset folds of DESIGN section 6, in order (train/validation/calibration/test)."""
+
+
+class ConfigError(ValueError):
+    """A configuration file is unreadable, has an unknown key, or an invalid value."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Fold sizes, shard size and the base seed."""
+
+    seed: int
+    """Base seed; scene ``i`` of fold ``f`` uses ``SeedSequence([seed, f, i])``."""
+    folds: dict[str, int]
+    """Scenes per fold (keys: train, val, cal, test)."""
+    shard_size: int
+    """Scenes per shard file."""
+    object_sampling: str
+    """``uniform``: object drawn from the scene RNG; ``cycle``: object = scene index mod count."""
+    compress: bool
+    """Deflate the arrays inside the npz shards (deterministic either way)."""
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Scene prior: drop region, settle criterion and the physical-parameter prior."""
+
+    drop_xy_half_range_m: float
+    drop_height_m: float
+    drop_tilt_max_rad: float
+    settle_max_steps: int
+    settle_speed_tol: float
+    log_friction_mean: float
+    log_friction_std: float
+    log_mass_mean: float
+    log_mass_std: float
+    com_fraction: float
+    """Centre-of-mass offset drawn uniformly in this fraction of the object's half-extents."""
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The camera ring of the sensor."""
+
+    count: int
+    width: int
+    height: int
+    fovy_deg: float
+    ring_radius_m: float
+    ring_height_m: float
+    target_height_m: float
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """The paper's lift protocol and the gripper servo gains."""
+
+    timestep_s: float
+    close_steps: int
+    settle_steps: int
+    lift_height_m: float
+    lift_speed_m_s: float
+    hold_steps: int
+    success_height_m: float
+    palm_kp: float
+    palm_force_limit_n: float
+    finger_kp: float
+    finger_mass_kg: float
+    penetration_tol_m: float
+
+
+@dataclass(frozen=True)
+class ProposalConfig:
+    """Target measure rho and proposal nu (see :mod:`obsim.proposal`)."""
+
+    candidates: int
+    workspace_xy_half_m: float
+    height_min_m: float
+    height_max_m: float
+    pitch_max_rad: float
+    width_min_m: float
+    rho_mix: float
+    sigma_xy_m: float
+    sigma_z_m: float
+    yaw_kappa: float
+    sigma_pitch_rad: float
+    width_clearance_m: float
+    sigma_width_m: float
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The whole generator configuration."""
+
+    dataset: DatasetConfig
+    scene: SceneConfig
+    camera: CameraConfig
+    rollout: RolloutConfig
+    proposal: ProposalConfig
+    gripper_path: str
+    """Path of the gripper TOML shared with the wrench crate (relative paths: to the repository root)."""
+    source: str = ""
+    """The file this configuration was read from (not part of the hash)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (written to the manifest)."""
+        out = dataclasses.asdict(self)
+        out.pop("source")
+        return out
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of :meth:`to_dict`."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+_SECTIONS: dict[str, type[Any]] = {
+    "scene": SceneConfig,
+    "camera": CameraConfig,
+    "rollout": RolloutConfig,
+    "proposal": ProposalConfig,
+}
+
+
+def repository_root() -> Path:
+    """The repository root (three levels above this package's ``src``)."""
+    return Path(__file__).resolve().parents[4]
+
+
+def _check_number(path: str, key: str, value: Any, kind: type) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: key '{key}' must be a boolean, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: key '{key}' must be an integer, got {value!r}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{path}: key '{key}' must be a finite number, got {value!r}")
+        return float(value)
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: key '{key}' must be a string, got {value!r}")
+        return value
+    raise ConfigError(f"{path}: key '{key}' has an unsupported type")
+
+
+def _read_section(path: str, name: str, table: Any, cls: type[Any]) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: '{name}' must be a table")
+    known = {f.name: f for f in fields(cls)}
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"{path}: unknown key '{name}.{key}' (known: {', '.join(sorted(known))})")
+    values: dict[str, Any] = {}
+    for key, f in known.items():
+        if key not in table:
+            raise ConfigError(f"{path}: missing key '{name}.{key}'")
+        kind = {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type))
+        if kind is None:
+            values[key] = table[key]
+        else:
+            values[key] = _check_number(path, f"{name}.{key}", table[key], kind)
+    return cls(**values)
+
+
+def _validate(path: str, cfg: SimConfig) -> None:
+    def need(ok: bool, key: str, why: str) -> None:
+        if not ok:
+            raise ConfigError(f"{path}: invalid value of '{key}': {why}")
+
+    d = cfg.dataset
+    need(d.shard_size >= 1, "dataset.shard_size", "must be >= 1")
+    need(d.object_sampling in ("uniform", "cycle"), "dataset.object_sampling", "must be 'uniform' or 'cycle'")
+    need(d.seed >= 0, "dataset.seed", "must be >= 0")
+    for name, n in d.folds.items():
+        need(n >= 0, f"dataset.folds.{name}", "must be >= 0")
+    s = cfg.scene
+    for key in ("drop_height_m", "settle_speed_tol", "log_friction_std", "log_mass_std"):
+        need(getattr(s, key) > 0, f"scene.{key}", "must be > 0")
+    need(s.settle_max_steps >= 1, "scene.settle_max_steps", "must be >= 1")
+    need(0 <= s.com_fraction < 1, "scene.com_fraction", "must be in [0, 1)")
+    need(s.drop_xy_half_range_m >= 0, "scene.drop_xy_half_range_m", "must be >= 0")
+    c = cfg.camera
+    need(c.count >= 1, "camera.count", "must be >= 1")
+    need(8 <= c.width <= 1024 and 8 <= c.height <= 1024, "camera.width", "sizes must be in [8, 1024]")
+    need(1 < c.fovy_deg < 170, "camera.fovy_deg", "must be in (1, 170)")
+    need(c.ring_radius_m > 0, "camera.ring_radius_m", "must be > 0")
+    r = cfg.rollout
+    need(0 < r.timestep_s <= 0.01, "rollout.timestep_s", "must be in (0, 0.01]")
+    for key in ("close_steps", "hold_steps"):
+        need(getattr(r, key) >= 1, f"rollout.{key}", "must be >= 1")
+    need(r.settle_steps >= 0, "rollout.settle_steps", "must be >= 0")
+    for key in (
+        "lift_height_m",
+        "lift_speed_m_s",
+        "palm_kp",
+        "palm_force_limit_n",
+        "finger_kp",
+        "finger_mass_kg",
+    ):
+        need(getattr(r, key) > 0, f"rollout.{key}", "must be > 0")
+    need(
+        0 < r.success_height_m <= r.lift_height_m, "rollout.success_height_m", "must be in (0, lift_height_m]"
+    )
+    p = cfg.proposal
+    need(1 <= p.candidates <= 32, "proposal.candidates", "must be in [1, 32] (LatentMsg holds 32)")
+    need(0 <= p.rho_mix <= 1, "proposal.rho_mix", "must be in [0, 1]")
+    need(p.height_max_m > p.height_min_m, "proposal.height_max_m", "must exceed height_min_m")
+    for key in (
+        "workspace_xy_half_m",
+        "sigma_xy_m",
+        "sigma_z_m",
+        "yaw_kappa",
+        "sigma_pitch_rad",
+        "sigma_width_m",
+    ):
+        need(getattr(p, key) > 0, f"proposal.{key}", "must be > 0")
+    need(0 <= p.pitch_max_rad < math.pi / 2, "proposal.pitch_max_rad", "must be in [0, pi/2)")
+    need(p.width_min_m > 0, "proposal.width_min_m", "must be > 0")
+
+
+def load_config(path: str | Path) -> SimConfig:
+    """Reads and validates a generator configuration file.
+
+    Raises :class:`ConfigError` naming the file and the key for an unreadable
+    file, invalid TOML, an unknown or missing key, or an out-of-range value.
+    """
+    p = Path(path)
+    spath = str(p)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{spath}: configuration file not found") from None
+    except OSError as e:
+        raise ConfigError(f"{spath}: cannot read configuration: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{spath}: invalid TOML: {e}") from None
+    allowed = {"dataset", "gripper", *_SECTIONS}
+    for key in raw:
+        if key not in allowed:
+            raise ConfigError(f"{spath}: unknown key '{key}' (known: {', '.join(sorted(allowed))})")
+    for key in allowed:
+        if key not in raw:
+            raise ConfigError(f"{spath}: missing table or key '{key}'")
+    ds = raw["dataset"]
+    if not isinstance(ds, dict):
+        raise ConfigError(f"{spath}: 'dataset' must be a table")
+    ds_keys = {"seed", "folds", "shard_size", "object_sampling", "compress"}
+    for key in ds:
+        if key not in ds_keys:
+            raise ConfigError(f"{spath}: unknown key 'dataset.{key}' (known: {', '.join(sorted(ds_keys))})")
+    for key in ds_keys:
+        if key not in ds:
+            raise ConfigError(f"{spath}: missing key 'dataset.{key}'")
+    folds_raw = ds["folds"]
+    if not isinstance(folds_raw, dict):
+        raise ConfigError(f"{spath}: 'dataset.folds' must be a table")
+    for key in folds_raw:
+        if key not in FOLD_NAMES:
+            raise ConfigError(f"{spath}: unknown key 'dataset.folds.{key}' (known: {', '.join(FOLD_NAMES)})")
+    folds = {
+        name: _check_number(spath, f"dataset.folds.{name}", folds_raw.get(name, 0), int)
+        for name in FOLD_NAMES
+    }
+    dataset = DatasetConfig(
+        seed=_check_number(spath, "dataset.seed", ds["seed"], int),
+        folds=folds,
+        shard_size=_check_number(spath, "dataset.shard_size", ds["shard_size"], int),
+        object_sampling=_check_number(spath, "dataset.object_sampling", ds["object_sampling"], str),
+        compress=_check_number(spath, "dataset.compress", ds["compress"], bool),
+    )
+    sections = {name: _read_section(spath, name, raw[name], cls) for name, cls in _SECTIONS.items()}
+    gripper = _check_number(spath, "gripper", raw["gripper"], str)
+    cfg = SimConfig(dataset=dataset, gripper_path=gripper, source=spath, **sections)
+    _validate(spath, cfg)
+    return cfg
+
+
+def resolve_gripper_path(cfg: SimConfig) -> Path:
+    """Absolute path of the configuration's gripper TOML (relative paths from the repository root)."""
+    p = Path(cfg.gripper_path)
+    return p if p.is_absolute() else repository_root() / p
+
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    """The ``[gripper]`` and ``[lift]`` tables of ``configs/gripper.toml`` that the MuJoCo gripper uses."""
+
+    max_opening_m: float
+    pad_half_width_m: float
+    pad_half_height_m: float
+    jaw_depth_m: float
+    finger_thickness_m: float
+    max_grip_force_n: float
+
+
+def load_gripper_geometry(path: str | Path) -> GripperGeometry:
+    """Reads the finger geometry from the gripper file shared with the wrench crate."""
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(f"{p}: cannot read gripper configuration: {e}") from None
+    g = raw.get("gripper")
+    if not isinstance(g, dict):
+        raise ConfigError(f"{p}: missing table 'gripper'")
+    values = {}
+    for f in fields(GripperGeometry):
+        if f.name not in g:
+            raise ConfigError(f"{p}: missing key 'gripper.{f.name}'")
+        v = _check_number(str(p), f"gripper.{f.name}", g[f.name], float)
+        if v <= 0:
+            raise ConfigError(f"{p}: invalid value of 'gripper.{f.name}': must be > 0")
+        values[f.name] = v
+    return GripperGeometry(**values)

@@ -1,0 +1,416 @@
+"""``obsim generate``: scenes, views, candidates, rollouts and labels into npz shards.
+
+One scene (:meth:`SceneGenerator.scene`) is a pure function of the
+configuration, the corpus and its seed ``SeedSequence([seed, fold_index,
+scene_index])``; its random draws come in a fixed order (object when sampled
+uniformly, physics, drop pose, candidates). MuJoCo runs single-threaded and
+every scene starts from ``mj_resetData`` with all sampled parameters written
+into the model, so a scene's arrays do not depend on which worker ran it or
+what it ran before. Shards are written by the parent process in scene order,
+with fixed zip timestamps (:func:`write_npz`), so the bytes are identical
+whatever ``--workers`` is.
+
+Resumable: a shard is written to a temporary file and renamed into place, so a
+shard file that exists is complete; a rerun skips it. ``--shard i/N`` makes
+this process handle the shards whose global index is ``i`` mod ``N`` (global
+index: shards numbered fold by fold in the order train, val, cal, test). The
+manifest is written once every shard is present.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from obsim.config import FOLD_NAMES, GripperGeometry, SimConfig, load_gripper_geometry, resolve_gripper_path
+from obsim.objects import ObjectSpec, load_corpus
+from obsim.proposal import action_from_params, focus_modes, sample_nu, support, weights
+from obsim.rollout import GraspExecutor
+from obsim.scene import SceneModel, camera_intrinsics, camera_poses, sample_physics
+
+SCHEMA_VERSION = 1
+"""Version of the shard layout and manifest (docs/dataset.md)."""
+
+SCENE_KEYS = (
+    "rgb",
+    "depth",
+    "state",
+    "object_id",
+    "actions",
+    "success",
+    "slip",
+    "margin",
+    "executable",
+    "weight",
+    "analytic_success",
+    "analytic_slip",
+    "analytic_miss",
+    "lift",
+    "object_pose",
+    "settle_steps",
+)
+"""Per-scene arrays of a shard, in file order (``cam_K`` and ``cam_T`` follow, once per shard)."""
+
+
+class GenerateError(RuntimeError):
+    """The output folder holds a dataset of another configuration, or a bad ``--shard``."""
+
+
+@dataclass(frozen=True)
+class ShardTask:
+    """One shard: its fold, its index within the fold, and its scene range."""
+
+    fold: str
+    fold_index: int
+    shard_index: int
+    global_index: int
+    start: int
+    stop: int
+    global_offset: int
+    """Index of the shard's first scene counted over all folds (for ``cycle`` sampling)."""
+
+    def path(self, out: Path) -> Path:
+        """Where the shard lives."""
+        return out / self.fold / f"shard-{self.shard_index:05d}.npz"
+
+
+def shard_tasks(cfg: SimConfig) -> list[ShardTask]:
+    """Every shard of the configuration, fold by fold."""
+    tasks = []
+    g = 0
+    offset = 0
+    for f, fold in enumerate(FOLD_NAMES):
+        n = cfg.dataset.folds[fold]
+        ss = cfg.dataset.shard_size
+        for k in range(math.ceil(n / ss)):
+            tasks.append(ShardTask(fold, f, k, g, k * ss, min(n, (k + 1) * ss), offset + k * ss))
+            g += 1
+        offset += n
+    return tasks
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """Parses ``i/N`` (0 <= i < N)."""
+    try:
+        a, b = text.split("/")
+        i, n = int(a), int(b)
+    except ValueError:
+        raise GenerateError(f"--shard must look like i/N, got '{text}'") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise GenerateError(f"--shard {text}: need 0 <= i < N")
+    return i, n
+
+
+def write_npz(path: Path, arrays: dict[str, npt.NDArray[Any]], compress: bool) -> None:
+    """Writes an ``np.load``-compatible npz with fixed timestamps (deterministic bytes), atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    with zipfile.ZipFile(tmp, "w") as zf:
+        for name, arr in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+            info.external_attr = 0o644 << 16
+            info.create_system = 3
+            zf.writestr(info, buf.getvalue(), compresslevel=6 if compress else None)
+    os.replace(tmp, path)
+
+
+def sha256_file(path: Path) -> str:
+    """sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class SceneGenerator:
+    """Generates scenes of one corpus; caches one compiled :class:`SceneModel` per object."""
+
+    def __init__(self, corpus: str, cfg: SimConfig, specs: list[ObjectSpec] | None = None) -> None:
+        from outcome_bottleneck import wrench
+
+        self.corpus = corpus
+        self.cfg = cfg
+        self.specs = specs if specs is not None else load_corpus(corpus)
+        grip_path = resolve_gripper_path(cfg)
+        self.grip: GripperGeometry = load_gripper_geometry(grip_path)
+        self.wrench_gripper = wrench.Gripper.load(str(grip_path))
+        self.support = support(cfg.proposal, self.grip.max_opening_m)
+        self._models: dict[int, tuple[SceneModel, GraspExecutor]] = {}
+
+    def model(self, object_id: int) -> tuple[SceneModel, GraspExecutor]:
+        """The cached model and executor of an object."""
+        if object_id not in self._models:
+            sm = SceneModel(self.specs[object_id], self.cfg, self.grip)
+            self._models[object_id] = (sm, GraspExecutor(sm))
+        return self._models[object_id]
+
+    def scene_rng(self, fold_index: int, scene_index: int) -> np.random.Generator:
+        """The scene's generator: ``default_rng(SeedSequence([seed, fold_index, scene_index]))``."""
+        return np.random.default_rng(np.random.SeedSequence([self.cfg.dataset.seed, fold_index, scene_index]))
+
+    def scene(self, fold_index: int, scene_index: int, global_index: int) -> dict[str, npt.NDArray[Any]]:
+        """All arrays of one scene (the per-scene keys of :data:`SCENE_KEYS`, without the leading S axis)."""
+        from outcome_bottleneck import wrench
+
+        cfg = self.cfg
+        rng = self.scene_rng(fold_index, scene_index)
+        n_obj = len(self.specs)
+        if cfg.dataset.object_sampling == "cycle":
+            object_id = global_index % n_obj
+        else:
+            object_id = int(rng.integers(n_obj))
+        sm, ex = self.model(object_id)
+        phys = sample_physics(cfg, sm.spec, rng)
+        sm.set_physics(phys)
+        qpos, steps = sm.drop_and_settle(rng)
+        state, box = sm.state(qpos, phys)
+        sm.restore(qpos)
+        sm.park_gripper()
+        rgb, depth = sm.render_views()
+        modes = focus_modes(box["center"], box["rotation"], box["half_extents"], self.grip.jaw_depth_m)
+        u = sample_nu(rng, cfg.proposal.candidates, modes, cfg.proposal, self.support)
+        actions = action_from_params(u)
+        w = weights(u, modes, cfg.proposal, self.support)
+        results = [ex.rollout(qpos, a) for a in actions]
+        analytic = wrench.evaluate(state[None], actions[None], self.wrench_gripper)
+        margin = np.nan_to_num(np.asarray(analytic["margin"][0], dtype=np.float64), nan=0.0)
+        sm.park_gripper()
+        return {
+            "rgb": rgb,
+            "depth": depth.astype(np.float16),
+            "state": state.astype(np.float32),
+            "object_id": np.array(object_id, dtype=np.int16),
+            "actions": actions.astype(np.float32),
+            "success": np.array([r.success for r in results], dtype=np.uint8),
+            "slip": np.array([r.slip_m for r in results], dtype=np.float32),
+            "margin": margin.astype(np.float32),
+            "executable": np.array([r.executable for r in results], dtype=bool),
+            "weight": w.astype(np.float32),
+            "analytic_success": np.asarray(analytic["success"][0], dtype=np.uint8),
+            "analytic_slip": np.asarray(analytic["slip_m"][0], dtype=np.float32),
+            "analytic_miss": np.asarray(analytic["miss"][0], dtype=np.uint8),
+            "lift": np.array([r.lift_m for r in results], dtype=np.float32),
+            "object_pose": qpos.astype(np.float32),
+            "settle_steps": np.array(steps, dtype=np.int32),
+        }
+
+    def close(self) -> None:
+        """Frees the renderers."""
+        for sm, _ in self._models.values():
+            sm.close()
+
+
+def assemble_shard(cfg: SimConfig, scenes: list[dict[str, npt.NDArray[Any]]]) -> dict[str, npt.NDArray[Any]]:
+    """Stacks per-scene arrays into a shard and adds the camera arrays."""
+    out = {k: np.stack([s[k] for s in scenes]) for k in SCENE_KEYS}
+    out["cam_K"] = np.repeat(camera_intrinsics(cfg)[None], cfg.camera.count, axis=0).astype(np.float32)
+    out["cam_T"] = np.stack(camera_poses(cfg)).astype(np.float32)
+    return out
+
+
+# -- worker processes ---------------------------------------------------------
+
+_WORKER: SceneGenerator | None = None
+
+
+def _init_worker(corpus: str, cfg: SimConfig) -> None:
+    global _WORKER
+    _WORKER = SceneGenerator(corpus, cfg)
+
+
+def _run_scene(args: tuple[int, int, int]) -> dict[str, npt.NDArray[Any]]:
+    assert _WORKER is not None
+    return _WORKER.scene(*args)
+
+
+class Progress:
+    """A progress line on stderr with scenes and rollouts per second."""
+
+    def __init__(self, total_scenes: int, candidates: int, enabled: bool) -> None:
+        self.total = total_scenes
+        self.candidates = candidates
+        self.enabled = enabled
+        self.done = 0
+        self.start = time.perf_counter()
+        self.last = 0.0
+        self.tty = sys.stderr.isatty()
+
+    def update(self, n: int = 1, final: bool = False) -> None:
+        """Counts ``n`` finished scenes and redraws at most twice a second."""
+        self.done += n
+        now = time.perf_counter()
+        if not self.enabled or (not final and now - self.last < 0.5 and self.done < self.total):
+            return
+        self.last = now
+        dt = max(now - self.start, 1e-9)
+        rate = self.done * self.candidates / dt
+        left = (self.total - self.done) * self.candidates / rate if rate > 0 else 0.0
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        line = (
+            f"generate [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} scenes"
+            f"  {rate:.1f} rollouts/s  eta {left:.0f} s"
+        )
+        if self.tty:
+            sys.stderr.write("\r" + line + ("\n" if final or self.done >= self.total else ""))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def _run_info(corpus: str, cfg: SimConfig) -> dict[str, Any]:
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "corpus": corpus,
+        "config_hash": cfg.hash(),
+        "config": cfg.to_dict(),
+    }
+
+
+def _check_out_dir(out: Path, corpus: str, cfg: SimConfig) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    run = out / "generate.json"
+    info = _run_info(corpus, cfg)
+    if run.exists():
+        try:
+            old = json.loads(run.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise GenerateError(f"{run}: unreadable ({e}); remove the folder to start over") from None
+        if old.get("config_hash") != info["config_hash"] or old.get("corpus") != corpus:
+            raise GenerateError(
+                f"{out} holds a dataset of another configuration or corpus ({old.get('corpus')}, config hash "
+                f"{str(old.get('config_hash'))[:12]}); use another --out or remove it"
+            )
+    else:
+        tmp = run.with_name("generate.json.tmp")
+        tmp.write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+        os.replace(tmp, run)
+    for stale in out.glob("*/shard-*.npz.tmp-*"):
+        stale.unlink()
+
+
+def write_manifest(out: Path, corpus: str, cfg: SimConfig, specs: list[ObjectSpec]) -> Path:
+    """Writes ``manifest.json`` (DESIGN section 6) for a complete dataset."""
+    import mujoco
+
+    from obsim import __version__
+
+    folds: dict[str, Any] = {}
+    for fold in FOLD_NAMES:
+        folds[fold] = {"scenes": cfg.dataset.folds[fold], "shards": []}
+    for t in shard_tasks(cfg):
+        p = t.path(out)
+        folds[t.fold]["shards"].append(
+            {
+                "file": f"{t.fold}/{p.name}",
+                "scenes": t.stop - t.start,
+                "first_scene": t.start,
+                "sha256": sha256_file(p),
+            }
+        )
+    manifest = {
+        **_run_info(corpus, cfg),
+        "seeds": {
+            "base": cfg.dataset.seed,
+            "rule": "scene i of fold f: numpy default_rng(SeedSequence([base, f, i])), f = 0..3 for "
+            + "/".join(FOLD_NAMES),
+        },
+        "simulator": {"mujoco": mujoco.__version__, "numpy": np.__version__, "obsim": __version__},
+        "objects": [
+            {"id": i, "name": s.name, "single_box": s.single_box, "collision_geoms": len(s.collision)}
+            for i, s in enumerate(specs)
+        ],
+        "views": cfg.camera.count,
+        "image_hw": [cfg.camera.height, cfg.camera.width],
+        "candidates": cfg.proposal.candidates,
+        "folds": folds,
+    }
+    path = out / "manifest.json"
+    tmp = path.with_name("manifest.json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _scene_args(tasks: list[ShardTask]) -> Iterator[tuple[int, int, int]]:
+    for t in tasks:
+        for i in range(t.start, t.stop):
+            yield (t.fold_index, i, t.global_offset + i - t.start)
+
+
+def generate(
+    corpus: str,
+    cfg: SimConfig,
+    out: str | Path,
+    workers: int = 1,
+    shard: tuple[int, int] = (0, 1),
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Generates (or resumes) a dataset; returns a summary dict.
+
+    ``shard = (i, N)`` restricts this call to the shards with global index
+    ``i`` mod ``N``. The manifest is written when every shard is present.
+    """
+    if workers < 1:
+        raise GenerateError(f"--workers must be >= 1, got {workers}")
+    specs = load_corpus(corpus)
+    out_dir = Path(out)
+    _check_out_dir(out_dir, corpus, cfg)
+    mine = [t for t in shard_tasks(cfg) if t.global_index % shard[1] == shard[0]]
+    todo = [t for t in mine if not t.path(out_dir).exists()]
+    n_scenes = sum(t.stop - t.start for t in todo)
+    bar = Progress(n_scenes, cfg.proposal.candidates, progress)
+    t0 = time.perf_counter()
+    if todo:
+        if workers == 1:
+            gen = SceneGenerator(corpus, cfg, specs)
+            results: Iterator[dict[str, npt.NDArray[Any]]] = (gen.scene(*a) for a in _scene_args(todo))
+            pool = None
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            pool = ctx.Pool(workers, initializer=_init_worker, initargs=(corpus, cfg))
+            results = pool.imap(_run_scene, _scene_args(todo), chunksize=1)
+        try:
+            for t in todo:
+                scenes = []
+                for _ in range(t.stop - t.start):
+                    scenes.append(next(results))
+                    bar.update()
+                write_npz(t.path(out_dir), assemble_shard(cfg, scenes), cfg.dataset.compress)
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+            else:
+                gen.close()
+        bar.update(0, final=True)
+    elapsed = time.perf_counter() - t0
+    complete = all(t.path(out_dir).exists() for t in shard_tasks(cfg))
+    manifest = write_manifest(out_dir, corpus, cfg, specs) if complete else None
+    return {
+        "scenes_generated": n_scenes,
+        "shards_written": len(todo),
+        "shards_skipped": len(mine) - len(todo),
+        "seconds": elapsed,
+        "rollouts_per_s": n_scenes * cfg.proposal.candidates / elapsed if n_scenes and elapsed > 0 else 0.0,
+        "complete": complete,
+        "manifest": str(manifest) if manifest else None,
+    }

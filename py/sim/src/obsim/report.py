@@ -1,0 +1,145 @@
+"""``obsim report DIR``: per-object base rates, the two-tier table, a contact sheet.
+
+Tables (printed, and written to ``DIR/report/report.json``):
+
+* per object: scenes, candidates, executability rate, base success rate over
+  all candidates and over the executable ones;
+* analytic tier vs simulator over the executable grasps (the table of the
+  paper's two-tier section): analytic success rate (the wrench crate's success
+  call on the fitted box), simulator success rate, agreement, analytic
+  false-positive rate (the share of analytic successes that fail in the
+  simulator), and the Pearson correlation of the quasi-static slip estimate
+  with the dynamic slip (grasps where the analytic tier found contacts).
+
+``DIR/report/contact_sheet.png``: RGB and depth of every view of the first
+scenes of the first fold.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from obsim.dataset import load_fold, load_manifest
+
+
+def _pearson(a: npt.NDArray[Any], b: npt.NDArray[Any]) -> float | None:
+    if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return None
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def two_tier_table(data: dict[str, npt.NDArray[Any]]) -> dict[str, Any]:
+    """The analytic-vs-simulator comparison over executable grasps."""
+    ex = data["executable"].astype(bool)
+    sim = data["success"][ex].astype(bool)
+    ana = data["analytic_success"][ex].astype(bool)
+    n = int(ex.sum())
+    q_slip = data["analytic_slip"][ex].astype(np.float64)
+    d_slip = data["slip"][ex].astype(np.float64)
+    finite = np.isfinite(q_slip)
+    return {
+        "grasps": n,
+        "analytic_success_rate": float(ana.mean()) if n else None,
+        "simulator_success_rate": float(sim.mean()) if n else None,
+        "agreement": float((ana == sim).mean()) if n else None,
+        "analytic_false_positive_rate": float((~sim[ana]).mean()) if ana.any() else None,
+        "slip_correlation": _pearson(q_slip[finite], d_slip[finite]),
+        "slip_pairs": int(finite.sum()),
+    }
+
+
+def per_object_table(data: dict[str, npt.NDArray[Any]], names: list[str]) -> list[dict[str, Any]]:
+    """Scenes, candidates, executability and base success rate per object."""
+    rows = []
+    for oid, name in enumerate(names):
+        sel = data["object_id"] == oid
+        succ = data["success"][sel].astype(bool)
+        ex = data["executable"][sel].astype(bool)
+        rows.append(
+            {
+                "object_id": oid,
+                "name": name,
+                "scenes": int(sel.sum()),
+                "candidates": int(succ.size),
+                "executable_rate": float(ex.mean()) if ex.size else None,
+                "success_rate": float(succ.mean()) if succ.size else None,
+                "success_rate_executable": float(succ[ex].mean()) if ex.any() else None,
+            }
+        )
+    return rows
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    return str(v)
+
+
+def contact_sheet(
+    rgb: npt.NDArray[np.uint8], depth: npt.NDArray[Any], path: Path, max_scenes: int = 4
+) -> None:
+    """Writes a PNG grid: for each scene a row of RGB views and a row of depth views."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = min(max_scenes, rgb.shape[0])
+    v = rgb.shape[1]
+    fig, axes = plt.subplots(2 * s, v, figsize=(1.3 * v, 2.6 * s), squeeze=False)
+    for i in range(s):
+        d = depth[i].astype(np.float32)
+        hit = d < 3.9
+        lo, hi = (float(d[hit].min()), float(d[hit].max())) if hit.any() else (0.0, 1.0)
+        for j in range(v):
+            axes[2 * i, j].imshow(rgb[i, j])
+            axes[2 * i + 1, j].imshow(np.where(hit[j], d[j], hi), cmap="viridis", vmin=lo, vmax=hi)
+            for ax in (axes[2 * i, j], axes[2 * i + 1, j]):
+                ax.set_xticks([])
+                ax.set_yticks([])
+    fig.tight_layout(pad=0.2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
+    """Computes the tables, prints them to ``out`` (default stdout), writes report.json and the PNG."""
+    import sys
+
+    stream = sys.stdout if out is None else out
+    d = Path(directory)
+    manifest = load_manifest(d)
+    names = [o["name"] for o in manifest["objects"]]
+    keys = ("object_id", "success", "executable", "analytic_success", "analytic_slip", "slip")
+    parts = [load_fold(d, f, keys) for f, info in manifest["folds"].items() if info["scenes"] > 0]
+    data = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+    per_object = per_object_table(data, names)
+    table = two_tier_table(data)
+    print(f"dataset {d}: {len(data['object_id'])} scenes, corpus {manifest['corpus']}", file=stream)
+    print("\nper-object base rates", file=stream)
+    print(f"{'object':<22}{'scenes':>7}{'cands':>7}{'exec':>8}{'success':>9}{'succ|exec':>11}", file=stream)
+    for r in per_object:
+        print(
+            f"{r['name']:<22}{r['scenes']:>7}{r['candidates']:>7}{_fmt(r['executable_rate']):>8}"
+            f"{_fmt(r['success_rate']):>9}{_fmt(r['success_rate_executable']):>11}",
+            file=stream,
+        )
+    print("\nanalytic tier vs simulator (executable grasps)", file=stream)
+    for k, v in table.items():
+        print(f"  {k:<30}{_fmt(v)}", file=stream)
+    first = next(f for f, info in manifest["folds"].items() if info["scenes"] > 0)
+    views = load_fold(d, first, ("rgb", "depth"))
+    sheet = d / "report" / "contact_sheet.png"
+    contact_sheet(views["rgb"], views["depth"], sheet)
+    result = {"per_object": per_object, "two_tier": table, "contact_sheet": str(sheet.relative_to(d))}
+    (d / "report" / "report.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(f"\ncontact sheet: {sheet}", file=stream)
+    return result

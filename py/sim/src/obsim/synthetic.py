@@ -1,0 +1,218 @@
+"""The synthetic validation oracle (DESIGN section 7, paper "Synthetic Validation Oracle").
+
+A closed-form task kernel over a 6-D state ``x = (s, u)`` (``s, u`` in R^3)
+whose outcomes depend on ``x`` only through the 3-D feature
+
+    g(x) = s + h(u),   h(u) = (0.5 sin u0 + 0.2 u1 u2,
+                               0.4 tanh u1 + 0.15 u0^2,
+                               0.3 sin u2 cos u0).
+
+So ``Dg = [I_3 | B(u)]`` with ``B = Dh`` has rank 3 everywhere and, for any
+probe family whose outcome parameters have a rank-3 derivative in ``g``,
+``ker J_N(x) = ker Dg(x) = span [-B(u); I_3]`` (:func:`kernel_basis`, exact).
+
+Per action ``a = (p, d, k)`` in R^3 x R^3 x R (7-D like Eq. action) the outcome
+parameters (p = 3 per probe) are
+
+    success logit   l = 2 - 1.5 |g - p|^2 + d . g
+    margin mean     mu = tanh(0.5 d . g + 0.8 k g_0 - 0.3 g_2)
+    slip log-mean   lam = -2 + 0.5 sin(g . d) + 0.3 k g_1
+
+and outcomes are drawn as ``success ~ Bernoulli(sigmoid l)``,
+``margin = mu + 0.05 eps``, ``slip = 0`` with probability ``sigmoid(l + 1)``
+else ``LogNormal(lam, 0.3^2)``. Observations are vectors
+``o = tanh(C x) + 0.05 eps`` with a fixed 24 x 6 matrix ``C`` (seeded), so they
+carry every state coordinate, the kernel directions included.
+
+States ``x ~ N(0, I_6)``; actions ``a ~ rho``: ``p ~ U[-2.5, 2.5]^3``,
+``d ~ U[-1, 1]^3``, ``k ~ U[0, 1]`` (the weights are 1: candidates come from
+rho itself). Seeds: ``C`` from ``default_rng(seed_obs)`` (default 0); point
+``i`` of fold ``f`` from ``default_rng(SeedSequence([seed, f, i]))``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from obsim.config import FOLD_NAMES
+
+FloatArray = npt.NDArray[np.float64]
+STATE_DIM = 6
+OBS_DIM = 24
+OUTPUTS_PER_PROBE = 3
+DEFAULT_FOLDS = {"train": 8000, "val": 1000, "cal": 2000, "test": 64000}
+"""Default fold sizes: the 64,000-point test fold of the paper's coverage estimates."""
+
+
+def feature(x: FloatArray) -> FloatArray:
+    """g(x) (..., 3)."""
+    x = np.asarray(x, dtype=np.float64)
+    s, u = x[..., :3], x[..., 3:6]
+    h = np.stack(
+        [
+            0.5 * np.sin(u[..., 0]) + 0.2 * u[..., 1] * u[..., 2],
+            0.4 * np.tanh(u[..., 1]) + 0.15 * u[..., 0] ** 2,
+            0.3 * np.sin(u[..., 2]) * np.cos(u[..., 0]),
+        ],
+        axis=-1,
+    )
+    out: FloatArray = s + h
+    return out
+
+
+def feature_jacobian(x: FloatArray) -> FloatArray:
+    """Dg(x) = [I_3 | B(u)] (3 x 6) at one state."""
+    u = np.asarray(x, dtype=np.float64)[3:6]
+    b = np.array(
+        [
+            [0.5 * math.cos(u[0]), 0.2 * u[2], 0.2 * u[1]],
+            [0.3 * u[0], 0.4 * (1 - math.tanh(u[1]) ** 2), 0.0],
+            [-0.3 * math.sin(u[2]) * math.sin(u[0]), 0.0, 0.3 * math.cos(u[2]) * math.cos(u[0])],
+        ]
+    )
+    return np.concatenate([np.eye(3), b], axis=1)
+
+
+def kernel_basis(x: FloatArray) -> FloatArray:
+    """Orthonormal basis (6 x 3) of the analytic ker J_N(x) = span [-B(u); I_3]."""
+    b = feature_jacobian(x)[:, 3:]
+    k = np.concatenate([-b, np.eye(3)], axis=0)
+    q, _ = np.linalg.qr(k)
+    out: FloatArray = q
+    return out
+
+
+def outcome_parameters(x: FloatArray, actions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(success logit, margin mean, slip log-mean), each broadcast over x (..., 6) and actions (..., 7)."""
+    g = feature(x)
+    actions = np.asarray(actions, dtype=np.float64)
+    p, d, k = actions[..., :3], actions[..., 3:6], actions[..., 6]
+    dg = np.sum(d * g, axis=-1)
+    logit = 2.0 - 1.5 * np.sum((g - p) ** 2, axis=-1) + dg
+    mu = np.tanh(0.5 * dg + 0.8 * k * g[..., 0] - 0.3 * g[..., 2])
+    lam = -2.0 + 0.5 * np.sin(dg) + 0.3 * k * g[..., 1]
+    return logit, mu, lam
+
+
+def probe_outputs(x: FloatArray, probes: FloatArray) -> FloatArray:
+    """Phi_N(x): the stacked outcome parameters of the probe actions (N * 3,)."""
+    logit, mu, lam = outcome_parameters(np.asarray(x)[None, :], probes)
+    out: FloatArray = np.stack([logit, mu, lam], axis=-1).ravel()
+    return out
+
+
+def sample_actions(rng: np.random.Generator, n: int) -> FloatArray:
+    """n actions from rho (see the module docstring)."""
+    p = rng.uniform(-2.5, 2.5, (n, 3))
+    d = rng.uniform(-1.0, 1.0, (n, 3))
+    k = rng.uniform(0.0, 1.0, (n, 1))
+    return np.concatenate([p, d, k], axis=1)
+
+
+def default_probes(n: int = 16, seed: int = 1) -> FloatArray:
+    """A fixed probe set of n actions from rho (``default_rng(seed)``)."""
+    return sample_actions(np.random.default_rng(seed), n)
+
+
+def probe_map(probes: FloatArray) -> Any:
+    """A callable x -> Phi_N(x) for ``outcome_bottleneck.wrench.identifiability``."""
+    fixed = np.array(probes, dtype=np.float64)
+
+    def phi(x: FloatArray) -> FloatArray:
+        return probe_outputs(np.asarray(x, dtype=np.float64), fixed)
+
+    return phi
+
+
+def observation_matrix(seed_obs: int = 0) -> FloatArray:
+    """The fixed observation matrix C (24 x 6)."""
+    out: FloatArray = np.random.default_rng(seed_obs).normal(0.0, 0.8, (OBS_DIM, STATE_DIM))
+    return out
+
+
+def sample_point(rng: np.random.Generator, n_actions: int, c: FloatArray) -> dict[str, npt.NDArray[Any]]:
+    """One datum of Eq. gen on the oracle (in order: x, o, actions, outcomes)."""
+    x = rng.standard_normal(STATE_DIM)
+    o = np.tanh(c @ x) + 0.05 * rng.standard_normal(OBS_DIM)
+    a = sample_actions(rng, n_actions)
+    logit, mu, lam = outcome_parameters(x[None, :], a)
+    success = rng.random(n_actions) < 1 / (1 + np.exp(-logit))
+    margin = mu + 0.05 * rng.standard_normal(n_actions)
+    zero = rng.random(n_actions) < 1 / (1 + np.exp(-(logit + 1)))
+    slip = np.where(zero, 0.0, np.exp(lam + 0.3 * rng.standard_normal(n_actions)))
+    return {
+        "obs": o.astype(np.float32),
+        "state": x.astype(np.float32),
+        "actions": a.astype(np.float32),
+        "success": success.astype(np.uint8),
+        "slip": slip.astype(np.float32),
+        "margin": margin.astype(np.float32),
+        "executable": np.ones(n_actions, dtype=bool),
+        "weight": np.ones(n_actions, dtype=np.float32),
+        "success_logit": logit.astype(np.float32),
+        "margin_mean": mu.astype(np.float32),
+        "slip_log_mean": lam.astype(np.float32),
+        "kernel": kernel_basis(x).astype(np.float32),
+    }
+
+
+def generate_synthetic(
+    out: str | Path,
+    folds: dict[str, int] | None = None,
+    seed: int = 0,
+    n_actions: int = 8,
+    shard_size: int = 8000,
+    seed_obs: int = 0,
+) -> Path:
+    """Writes the oracle's folds as npz shards plus ``manifest.json`` (same layout as ``obsim generate``)."""
+    from obsim.generate import sha256_file, write_npz
+
+    folds = dict(DEFAULT_FOLDS if folds is None else folds)
+    for name in folds:
+        if name not in FOLD_NAMES:
+            raise ValueError(f"unknown fold '{name}' (folds: {', '.join(FOLD_NAMES)})")
+    if shard_size < 1 or n_actions < 1:
+        raise ValueError("shard_size and n_actions must be >= 1")
+    d = Path(out)
+    c = observation_matrix(seed_obs)
+    manifest: dict[str, Any] = {
+        "schema_version": 1,
+        "corpus": "synthetic",
+        "seeds": {
+            "base": seed,
+            "observation_matrix": seed_obs,
+            "rule": "default_rng(SeedSequence([base, f, i]))",
+        },
+        "state_dim": STATE_DIM,
+        "obs_dim": OBS_DIM,
+        "candidates": n_actions,
+        "rank_J_N": 3,
+        "kernel_dim": STATE_DIM - 3,
+        "folds": {},
+    }
+    for f, name in enumerate(FOLD_NAMES):
+        n = folds.get(name, 0)
+        shards = []
+        for k in range(math.ceil(n / shard_size)):
+            rows = [
+                sample_point(np.random.default_rng(np.random.SeedSequence([seed, f, i])), n_actions, c)
+                for i in range(k * shard_size, min(n, (k + 1) * shard_size))
+            ]
+            arrays = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
+            path = d / name / f"shard-{k:05d}.npz"
+            write_npz(path, arrays, compress=False)
+            shards.append({"file": f"{name}/{path.name}", "scenes": len(rows), "sha256": sha256_file(path)})
+        manifest["folds"][name] = {"scenes": n, "shards": shards}
+    path = d / "manifest.json"
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name("manifest.json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+    return path
