@@ -37,6 +37,29 @@ impl Obb {
         8.0 * self.half_extents_m.iter().product::<f64>()
     }
 
+    /// Box centre, metres.
+    pub fn center_m(&self) -> [f64; 3] {
+        let t = self.world_from_box.translation;
+        [t.x, t.y, t.z]
+    }
+
+    /// Rotation matrix (row-major) whose columns are the box axes.
+    pub fn rotation_matrix(&self) -> [[f64; 3]; 3] {
+        let q = self.world_from_box.rotation;
+        let cols = [q * Vector::X, q * Vector::Y, q * Vector::Z];
+        [
+            [cols[0].x, cols[1].x, cols[2].x],
+            [cols[0].y, cols[1].y, cols[2].y],
+            [cols[0].z, cols[1].z, cols[2].z],
+        ]
+    }
+
+    /// Orientation as an axis-angle vector (the `r` of Eq. state), radians.
+    pub fn axis_angle(&self) -> [f64; 3] {
+        let r = self.world_from_box.rotation.to_scaled_axis();
+        [r.x, r.y, r.z]
+    }
+
     /// Whether `p` (same frame as the box pose) lies in the box, up to `tol_m`.
     pub fn contains(&self, p: [f64; 3], tol_m: f64) -> bool {
         let q = self
