@@ -1,0 +1,322 @@
+//! The node configuration (`configs/node.toml`).
+//!
+//! Every key is optional and defaults to the value in `configs/node.toml`;
+//! unknown keys are refused, and every range check names the file and the
+//! dotted key. The full resolved config is written to the `/ob/config`
+//! channel of the log, and `replay` rebuilds the node from it.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::msg::{MAX_CAND, MAX_LATENT_DIM};
+
+/// The whole config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct NodeConfig {
+    /// Runtime settings.
+    pub node: NodeSection,
+    /// Decision rule (Algorithm 2).
+    pub decision: DecisionSection,
+    /// Adaptive conformal level (Eq. aci).
+    pub aci: AciSection,
+    /// The admissible action space a message's candidates must lie in.
+    pub action_space: ActionSpaceSection,
+    /// The reference measure rho the node samples N_a candidates from when a
+    /// latent carries none.
+    pub rho: RhoSection,
+}
+
+/// `[node]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NodeSection {
+    /// Service prefix: services are `ob/<prefix>/latent|decision|feedback`.
+    pub prefix: String,
+    /// Node seed: decision `seq` draws its samples from ChaCha20 (seed, seq).
+    pub seed: u64,
+    /// Threads that score a burst of latents (results do not depend on it).
+    pub threads: usize,
+    /// Busy-poll instead of sleeping on the WaitSet (trades a core for latency).
+    pub spin: bool,
+    /// The MCAP log file (its folder is created).
+    pub log: PathBuf,
+    /// End the MCAP chunk and flush the file after at most this many messages (1..=64).
+    pub flush_every: usize,
+    /// Also flush when no message arrived for this long, milliseconds.
+    pub flush_idle_ms: u64,
+    /// Decisions remembered for feedback (older ones are forgotten).
+    pub decision_memory: usize,
+    /// iceoryx2 subscriber buffer (samples beyond it overwrite the oldest).
+    pub buffer: usize,
+}
+
+impl Default for NodeSection {
+    fn default() -> Self {
+        Self {
+            prefix: "default".into(),
+            seed: 0,
+            threads: 1,
+            spin: false,
+            log: PathBuf::from("runs/node/decisions.mcap"),
+            flush_every: 64,
+            flush_idle_ms: 100,
+            decision_memory: 4096,
+            buffer: 256,
+        }
+    }
+}
+
+/// `[decision]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DecisionSection {
+    /// Latent samples per decision K.
+    pub k: usize,
+    /// Candidates drawn from rho when a latent carries none (N_a, 1..=32).
+    pub n_a: usize,
+    /// Risk aversion lambda of Eq. selection (>= 0).
+    pub lambda: f64,
+    /// Ambiguity threshold tau_U of Eq. trigger (>= 0).
+    pub tau_u: f64,
+    /// Sense verdicts allowed per scene (B_sense).
+    pub sense_budget: u32,
+    /// Number of viewpoints of the camera ring a sense verdict picks from.
+    pub n_viewpoints: u32,
+    /// Smallest admissible logvar entry.
+    pub logvar_min: f32,
+    /// Largest admissible logvar entry.
+    pub logvar_max: f32,
+}
+
+impl Default for DecisionSection {
+    fn default() -> Self {
+        Self {
+            k: 32,
+            n_a: 8,
+            lambda: 0.5,
+            tau_u: 0.02,
+            sense_budget: 1,
+            n_viewpoints: 8,
+            logvar_min: -20.0,
+            logvar_max: 8.0,
+        }
+    }
+}
+
+/// `[aci]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AciSection {
+    /// Update the level from feedback; `false` keeps the calibrated level.
+    pub enabled: bool,
+    /// Step size gamma (> 0).
+    pub gamma: f64,
+    /// Optional projection interval `[lower, upper]` of the level.
+    pub projection: Option<[f64; 2]>,
+}
+
+impl Default for AciSection {
+    fn default() -> Self {
+        Self { enabled: true, gamma: 0.005, projection: None }
+    }
+}
+
+/// `[action_space]`: a candidate outside it is rejected.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActionSpaceSection {
+    /// Largest gripper opening w, metres.
+    pub max_opening_m: f32,
+    /// Lower corner of the workspace box of the translation, metres.
+    pub workspace_min_m: [f32; 3],
+    /// Upper corner of the workspace box, metres.
+    pub workspace_max_m: [f32; 3],
+}
+
+impl Default for ActionSpaceSection {
+    fn default() -> Self {
+        Self { max_opening_m: 0.08, workspace_min_m: [-1.0, -1.0, -0.5], workspace_max_m: [1.0, 1.0, 1.5] }
+    }
+}
+
+/// How rho draws the rotation of a candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RhoRotation {
+    /// Approach straight down (gripper z = -world z) with a uniform yaw.
+    TopDown,
+    /// A uniformly random rotation (Haar measure).
+    Uniform,
+}
+
+/// `[rho]`: the scene-independent reference measure of node-sampled candidates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RhoSection {
+    /// Lower corner of the uniform translation box, metres.
+    pub translation_min_m: [f32; 3],
+    /// Upper corner of the uniform translation box, metres.
+    pub translation_max_m: [f32; 3],
+    /// Rotation law.
+    pub rotation: RhoRotation,
+    /// Smallest opening, metres.
+    pub width_min_m: f32,
+    /// Largest opening, metres.
+    pub width_max_m: f32,
+}
+
+impl Default for RhoSection {
+    fn default() -> Self {
+        Self {
+            translation_min_m: [-0.08, -0.08, 0.01],
+            translation_max_m: [0.08, 0.08, 0.12],
+            rotation: RhoRotation::TopDown,
+            width_min_m: 0.02,
+            width_max_m: 0.08,
+        }
+    }
+}
+
+impl NodeConfig {
+    /// Reads and validates a TOML file.
+    ///
+    /// # Errors
+    /// [`Error::Io`], [`Error::ConfigParse`] (unknown or mistyped key, named by
+    /// the TOML reader) or [`Error::ConfigField`] naming the file and key.
+    pub fn read(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io { file: path.into(), source })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates TOML text; `path` only names the file in errors.
+    ///
+    /// # Errors
+    /// As [`NodeConfig::read`].
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self> {
+        let cfg: Self = toml::from_str(text)
+            .map_err(|e| Error::ConfigParse { file: path.into(), message: e.to_string().trim_end().to_string() })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// Checks every range; `path` names the file in errors.
+    ///
+    /// # Errors
+    /// [`Error::ConfigField`] for the first bad key.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let bad =
+            |field: &str, reason: String| Err(Error::ConfigField { file: path.into(), field: field.into(), reason });
+        let n = &self.node;
+        if n.prefix.is_empty() || !n.prefix.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
+            return bad("node.prefix", format!("{:?} must be non-empty ASCII letters, digits, - _ .", n.prefix));
+        }
+        if n.threads == 0 || n.threads > 64 {
+            return bad("node.threads", format!("{} is not in 1..=64", n.threads));
+        }
+        if n.flush_every == 0 || n.flush_every > 64 {
+            return bad("node.flush_every", format!("{} is not in 1..=64 (DESIGN §5)", n.flush_every));
+        }
+        if n.flush_idle_ms == 0 {
+            return bad("node.flush_idle_ms", "must be positive".into());
+        }
+        if n.decision_memory == 0 {
+            return bad("node.decision_memory", "must be positive".into());
+        }
+        if n.buffer == 0 || n.buffer > 65536 {
+            return bad("node.buffer", format!("{} is not in 1..=65536", n.buffer));
+        }
+        if n.log.as_os_str().is_empty() {
+            return bad("node.log", "must name a file".into());
+        }
+        let d = &self.decision;
+        if d.k == 0 || d.k > 4096 {
+            return bad("decision.k", format!("{} is not in 1..=4096", d.k));
+        }
+        if d.n_a == 0 || d.n_a > MAX_CAND {
+            return bad("decision.n_a", format!("{} is not in 1..={MAX_CAND}", d.n_a));
+        }
+        if !(d.lambda.is_finite() && d.lambda >= 0.0) {
+            return bad("decision.lambda", format!("{} must be finite and >= 0", d.lambda));
+        }
+        if !(d.tau_u.is_finite() && d.tau_u >= 0.0) {
+            return bad("decision.tau_u", format!("{} must be finite and >= 0", d.tau_u));
+        }
+        if d.n_viewpoints == 0 {
+            return bad("decision.n_viewpoints", "must be positive".into());
+        }
+        if !(d.logvar_min.is_finite() && d.logvar_max.is_finite() && d.logvar_min < d.logvar_max) {
+            return bad("decision.logvar_min", format!("[{}, {}] is not a finite band", d.logvar_min, d.logvar_max));
+        }
+        let a = &self.aci;
+        if !(a.gamma.is_finite() && a.gamma > 0.0) {
+            return bad("aci.gamma", format!("{} must be finite and > 0", a.gamma));
+        }
+        if let Some([lo, hi]) = a.projection
+            && !(lo.is_finite() && hi.is_finite() && lo < hi)
+        {
+            return bad("aci.projection", format!("[{lo}, {hi}] is not an interval"));
+        }
+        let s = &self.action_space;
+        if !(s.max_opening_m.is_finite() && s.max_opening_m > 0.0) {
+            return bad("action_space.max_opening_m", format!("{} must be positive", s.max_opening_m));
+        }
+        if (0..3).any(|i| !(s.workspace_min_m[i] < s.workspace_max_m[i])) {
+            return bad("action_space.workspace_min_m", "each coordinate must be below workspace_max_m".into());
+        }
+        let r = &self.rho;
+        if (0..3).any(|i| !(r.translation_min_m[i] <= r.translation_max_m[i])) {
+            return bad("rho.translation_min_m", "each coordinate must be <= translation_max_m".into());
+        }
+        if (0..3)
+            .any(|i| r.translation_min_m[i] < s.workspace_min_m[i] || r.translation_max_m[i] > s.workspace_max_m[i])
+        {
+            return bad("rho.translation_max_m", "the rho box must lie inside the action_space workspace".into());
+        }
+        if !(r.width_min_m >= 0.0 && r.width_min_m <= r.width_max_m && r.width_max_m <= s.max_opening_m) {
+            return bad(
+                "rho.width_max_m",
+                format!("need 0 <= width_min_m <= width_max_m <= max_opening_m ({})", s.max_opening_m),
+            );
+        }
+        Ok(())
+    }
+
+    /// The config as TOML text.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+}
+
+/// Checks a latent dimension against the message capacity.
+pub fn latent_dim_fits(d: usize) -> bool {
+    d > 0 && d <= MAX_LATENT_DIM
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn committed_default_config_parses_and_equals_defaults() {
+        let text = include_str!("../../../configs/node.toml");
+        let cfg = NodeConfig::from_toml_str(text, Path::new("configs/node.toml")).unwrap();
+        assert_eq!(cfg, NodeConfig::default());
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        let p = Path::new("x.toml");
+        let err = NodeConfig::from_toml_str("[decision]\nk = 0\n", p).unwrap_err().to_string();
+        assert!(err.contains("x.toml") && err.contains("decision.k"), "{err}");
+        let err = NodeConfig::from_toml_str("[node]\nflush_every = 65\n", p).unwrap_err().to_string();
+        assert!(err.contains("node.flush_every"), "{err}");
+        let err = NodeConfig::from_toml_str("[decision]\nbogus = 1\n", p).unwrap_err().to_string();
+        assert!(err.contains("x.toml") && err.contains("bogus"), "{err}");
+        let err = NodeConfig::from_toml_str("[decision]\nlambda = \"a\"\n", p).unwrap_err().to_string();
+        assert!(err.contains("lambda"), "{err}");
+    }
+}

@@ -1,0 +1,606 @@
+//! The decision rule of Algorithm 2, as a deterministic state machine.
+//!
+//! A latent goes through two stages:
+//!
+//! 1. [`Engine::score`] (pure, any thread): validation, candidates (the
+//!    message's, or N_a from rho, [`crate::rng`]), K latent samples with the
+//!    ChaCha20 stream (node seed, seq) and the head's s and v per candidate
+//!    (`outcome_head::Head::mixture_into`).
+//! 2. [`Engine::decide`] (in input order): U = mean v; a sense verdict when
+//!    U > tau_U and the scene's budget remains; otherwise the singleton filter
+//!    at the current ACI level (`conformal`), then abstain or
+//!    argmax s - lambda v.
+//!
+//! Feedback ([`Engine::on_feedback`]) computes err_t from the executed
+//! action's prediction set at the q_hat its decision used and takes the
+//! anchored ACI step (`conformal::Aci`). The engine's state is the ACI level,
+//! the decision memory and the per-scene sensing budgets, all driven by the
+//! inputs alone, so a replay of the logged inputs reproduces every output.
+
+use std::collections::{HashMap, VecDeque};
+
+use conformal::{AcceptRule, Aci, AciConfig, Filter, PredictionSet, Projection};
+use outcome_head::{Head, Mixture, Scratch};
+
+use crate::bundle::Bundle;
+use crate::config::NodeConfig;
+use crate::error::{Error, Result};
+use crate::msg::{ACTION_DIM, DecisionMsg, FeedbackMsg, LatentMsg, MAX_CAND, RejectCode, Verdict, bytes_of};
+use crate::record::{AciRecord, DecisionRecord, DecisionTiming, J32, J64, RejectRecord, RngRecord, hex, j32s};
+use crate::rng::{RHO_KEY_TAG, sample_candidates};
+
+/// Per-thread buffers of [`Engine::score`].
+#[derive(Debug, Default, Clone)]
+pub struct Workspace {
+    mix: Mixture,
+    scratch: Scratch,
+}
+
+/// Why an input was rejected.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reject {
+    /// The code.
+    pub code: RejectCode,
+    /// What exactly was wrong.
+    pub detail: String,
+}
+
+/// The result of the pure scoring stage of one latent.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Scored {
+    /// Set when the latent is malformed.
+    pub reject: Option<Reject>,
+    /// The candidates came from rho.
+    pub from_rho: bool,
+    /// Candidates, row-major n x 7.
+    pub cand: Vec<f32>,
+    /// s per candidate.
+    pub s: Vec<f32>,
+    /// v per candidate.
+    pub v: Vec<f32>,
+}
+
+/// What the engine answers to one latent.
+#[derive(Debug, Clone)]
+pub struct LatentOutcome {
+    /// The message to publish.
+    pub msg: DecisionMsg,
+    /// The `/ob/decision` record (its timing still zero).
+    pub record: DecisionRecord,
+    /// The `/ob/reject` record, when rejected.
+    pub reject: Option<RejectRecord>,
+}
+
+/// What the engine answers to one feedback message.
+#[derive(Debug, Clone)]
+pub enum FeedbackOutcome {
+    /// The feedback was used: the `/ob/aci` record.
+    Applied(AciRecord),
+    /// The feedback was rejected: a verdict-3 message to publish and the record.
+    Rejected(DecisionMsg, RejectRecord),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Remembered {
+    scene_id: u64,
+    verdict: Verdict,
+    action_index: i32,
+    s_exec: f32,
+    q_hat: f64,
+    alpha_t: f64,
+    feedback_seen: bool,
+    generation: u64,
+}
+
+/// Counts of verdicts and rejects so far.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counts {
+    /// Latents answered, by verdict code.
+    pub verdicts: [u64; 4],
+    /// Rejects by code.
+    pub rejects: std::collections::BTreeMap<u32, u64>,
+    /// All rejects (latent and feedback).
+    pub rejects_total: u64,
+    /// Feedback messages applied.
+    pub feedback: u64,
+    /// Miscovered feedback (err_t = 1).
+    pub miscovered: u64,
+}
+
+/// The decision node's logic and state, without any I/O.
+#[derive(Debug, Clone)]
+pub struct Engine {
+    cfg: NodeConfig,
+    head: Head,
+    aci: Aci,
+    decisions: HashMap<u64, Remembered>,
+    order: VecDeque<(u64, u64)>,
+    generation: u64,
+    sense_used: HashMap<u64, u32>,
+    scene_order: VecDeque<u64>,
+    counts: Counts,
+}
+
+fn first_non_finite(v: &[f32]) -> Option<usize> {
+    v.iter().position(|x| !x.is_finite())
+}
+
+impl Engine {
+    /// A fresh engine for a bundle and a validated config.
+    ///
+    /// # Errors
+    /// [`Error::ConfigField`] when the ACI settings do not suit the calibration.
+    pub fn new(bundle: &Bundle, cfg: NodeConfig) -> Result<Self> {
+        let aci = Aci::with_config(
+            bundle.calibration.clone(),
+            AciConfig {
+                target: bundle.calibration.alpha(),
+                gamma: cfg.aci.gamma,
+                alpha_1: None,
+                projection: cfg.aci.projection.map(|[lower, upper]| Projection { lower, upper }),
+            },
+        )
+        .map_err(|e| Error::ConfigField {
+            file: "(config)".into(),
+            field: "aci".into(),
+            reason: e.to_string(),
+        })?;
+        Ok(Self {
+            cfg,
+            head: bundle.head.clone(),
+            aci,
+            decisions: HashMap::new(),
+            order: VecDeque::new(),
+            generation: 0,
+            sense_used: HashMap::new(),
+            scene_order: VecDeque::new(),
+            counts: Counts::default(),
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &NodeConfig {
+        &self.cfg
+    }
+
+    /// Counts so far.
+    pub fn counts(&self) -> &Counts {
+        &self.counts
+    }
+
+    /// The level the next decision uses.
+    pub fn alpha_t(&self) -> f64 {
+        self.aci.alpha_t()
+    }
+
+    /// The filter at the current level.
+    pub fn filter(&self) -> Filter {
+        self.aci.filter()
+    }
+
+    fn validate(&self, m: &LatentMsg, space: &crate::config::ActionSpaceSection) -> Option<Reject> {
+        let reject = |code, detail: String| Some(Reject { code, detail });
+        let d = self.head.latent_dim();
+        if m.latent_dim as usize != d {
+            return reject(
+                RejectCode::LatentDim,
+                format!("latent_dim = {}, the bundle's head has d = {d}", m.latent_dim),
+            );
+        }
+        if m.n_cand as usize > MAX_CAND {
+            return reject(RejectCode::NCand, format!("n_cand = {} exceeds {MAX_CAND}", m.n_cand));
+        }
+        for (name, v) in [("mu", &m.mu[..d]), ("logvar", &m.logvar[..d])] {
+            if let Some(i) = first_non_finite(v) {
+                return reject(RejectCode::NonFiniteLatent, format!("{name}[{i}] = {}", v[i]));
+            }
+        }
+        let (lo, hi) = (self.cfg.decision.logvar_min, self.cfg.decision.logvar_max);
+        if let Some(i) = m.logvar[..d].iter().position(|&x| x < lo || x > hi) {
+            return reject(RejectCode::LogvarBand, format!("logvar[{i}] = {} outside [{lo}, {hi}]", m.logvar[i]));
+        }
+        for (j, row) in m.cand[..m.n_cand as usize].iter().enumerate() {
+            if let Some(c) = first_non_finite(row) {
+                return reject(RejectCode::NonFiniteCandidate, format!("cand[{j}][{c}] = {}", row[c]));
+            }
+            let angle = (row[3] as f64).hypot(row[4] as f64).hypot(row[5] as f64);
+            if angle > std::f64::consts::PI + 1e-5 {
+                return reject(
+                    RejectCode::CandidateOutOfSpace,
+                    format!("cand[{j}]: rotation angle {angle} exceeds pi (axis-angle branch)"),
+                );
+            }
+            if !(row[6] >= 0.0 && row[6] <= space.max_opening_m) {
+                return reject(
+                    RejectCode::CandidateOutOfSpace,
+                    format!("cand[{j}]: width {} outside [0, {}]", row[6], space.max_opening_m),
+                );
+            }
+            if let Some(i) = (0..3).find(|&i| row[i] < space.workspace_min_m[i] || row[i] > space.workspace_max_m[i]) {
+                return reject(
+                    RejectCode::CandidateOutOfSpace,
+                    format!("cand[{j}]: translation[{i}] = {} outside the workspace", row[i]),
+                );
+            }
+        }
+        None
+    }
+
+    /// Stage 1: validation, candidates, samples, s and v. Pure in `self`.
+    pub fn score(&self, m: &LatentMsg, ws: &mut Workspace) -> Scored {
+        if let Some(reject) = self.validate(m, &self.cfg.action_space) {
+            return Scored { reject: Some(reject), ..Scored::default() };
+        }
+        let d = self.head.latent_dim();
+        let mut out = Scored::default();
+        if m.n_cand == 0 {
+            out.from_rho = true;
+            sample_candidates(&self.cfg.rho, self.cfg.node.seed, m.seq, self.cfg.decision.n_a, &mut out.cand);
+        } else {
+            out.cand = m.cand[..m.n_cand as usize].iter().flatten().copied().collect();
+        }
+        let result = self.head.mixture_into(
+            &m.mu[..d],
+            &m.logvar[..d],
+            &out.cand,
+            self.cfg.decision.k,
+            self.cfg.node.seed,
+            m.seq,
+            &mut ws.mix,
+            &mut ws.scratch,
+        );
+        if let Err(e) = result {
+            return Scored { reject: Some(Reject { code: RejectCode::Internal, detail: e.to_string() }), ..out };
+        }
+        if let Some(j) = ws.mix.s.iter().zip(&ws.mix.v).position(|(s, v)| !(s.is_finite() && v.is_finite())) {
+            let detail = format!("head gave s[{j}] = {}, v[{j}] = {}", ws.mix.s[j], ws.mix.v[j]);
+            return Scored { reject: Some(Reject { code: RejectCode::Internal, detail }), ..out };
+        }
+        out.s = ws.mix.s.clone();
+        out.v = ws.mix.v.clone();
+        out
+    }
+
+    /// Stage 1 over a burst, on `threads` threads (the result does not
+    /// depend on the thread count). `wss` must hold at least one workspace.
+    pub fn score_batch(&self, msgs: &[LatentMsg], threads: usize, wss: &mut Vec<Workspace>) -> Vec<Scored> {
+        let threads = threads.clamp(1, msgs.len().max(1));
+        if wss.len() < threads {
+            wss.resize_with(threads, Workspace::default);
+        }
+        if threads == 1 {
+            return msgs.iter().map(|m| self.score(m, &mut wss[0])).collect();
+        }
+        let chunk = msgs.len().div_ceil(threads);
+        let mut parts: Vec<Vec<Scored>> = Vec::with_capacity(threads);
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = msgs
+                .chunks(chunk)
+                .zip(wss.iter_mut())
+                .map(|(part, ws)| scope.spawn(move || part.iter().map(|m| self.score(m, ws)).collect::<Vec<_>>()))
+                .collect();
+            for h in handles {
+                // A panic in a scoring thread is a bug; re-raise it here.
+                parts.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+            }
+        });
+        parts.into_iter().flatten().collect()
+    }
+
+    fn count_reject(&mut self, code: RejectCode) -> (u64, u64) {
+        self.counts.rejects_total += 1;
+        let c = self.counts.rejects.entry(code as u32).or_insert(0);
+        *c += 1;
+        (self.counts.rejects_total, *c)
+    }
+
+    fn remember(&mut self, seq: u64, entry: Remembered) {
+        self.generation += 1;
+        let entry = Remembered { generation: self.generation, ..entry };
+        self.decisions.insert(seq, entry);
+        self.order.push_back((seq, self.generation));
+        while self.order.len() > self.cfg.node.decision_memory {
+            if let Some((old, generation)) = self.order.pop_front()
+                && self.decisions.get(&old).is_some_and(|e| e.generation == generation)
+            {
+                self.decisions.remove(&old);
+            }
+        }
+    }
+
+    fn sense_left(&self, scene: u64) -> u32 {
+        self.cfg.decision.sense_budget.saturating_sub(self.sense_used.get(&scene).copied().unwrap_or(0))
+    }
+
+    fn use_sense(&mut self, scene: u64) {
+        let used = self.sense_used.entry(scene).or_insert(0);
+        if *used == 0 {
+            self.scene_order.push_back(scene);
+        }
+        *used += 1;
+        while self.scene_order.len() > self.cfg.node.decision_memory {
+            if let Some(old) = self.scene_order.pop_front() {
+                self.sense_used.remove(&old);
+            }
+        }
+    }
+
+    /// Stage 2: the verdict, in input order. Updates the decision memory and
+    /// the sensing budgets.
+    pub fn decide(&mut self, m: &LatentMsg, scored: Scored) -> LatentOutcome {
+        let filter = self.aci.filter();
+        let q_hat32 = filter.q_hat as f32;
+        let alpha32 = filter.alpha_t as f32;
+        let k = self.cfg.decision.k as u32;
+        let rng = RngRecord {
+            seed: self.cfg.node.seed,
+            stream: m.seq,
+            k,
+            cand_key: scored.from_rho.then_some(self.cfg.node.seed ^ RHO_KEY_TAG),
+        };
+        let mut msg = DecisionMsg {
+            seq: m.seq,
+            scene_id: m.scene_id,
+            stamp_ns: m.stamp_ns,
+            action_index: -1,
+            viewpoint: -1,
+            q_hat: q_hat32,
+            alpha_t: alpha32,
+            ..DecisionMsg::default()
+        };
+        if let Some(rej) = scored.reject {
+            msg.verdict = Verdict::Rejected as u32;
+            msg.reject_code = rej.code as u32;
+            msg.n_cand = m.n_cand;
+            self.counts.verdicts[Verdict::Rejected as usize] += 1;
+            let (count_total, count_code) = self.count_reject(rej.code);
+            self.remember(
+                m.seq,
+                Remembered {
+                    scene_id: m.scene_id,
+                    verdict: Verdict::Rejected,
+                    action_index: -1,
+                    s_exec: 0.0,
+                    q_hat: filter.q_hat,
+                    alpha_t: filter.alpha_t,
+                    feedback_seen: false,
+                    generation: 0,
+                },
+            );
+            let record = DecisionRecord {
+                seq: m.seq,
+                scene_id: m.scene_id,
+                stamp_ns: m.stamp_ns,
+                verdict: msg.verdict,
+                verdict_name: Verdict::Rejected.name().into(),
+                reject_code: msg.reject_code,
+                reject_name: Some(rej.code.name().into()),
+                action_index: -1,
+                viewpoint: -1,
+                n_filtered: 0,
+                n_cand: m.n_cand,
+                action: j32s(&msg.action),
+                s: J32(0.0),
+                v: J32(0.0),
+                u: J32(0.0),
+                q_hat: J64(filter.q_hat),
+                alpha_t: filter.alpha_t,
+                candidates: "none".into(),
+                cand: Vec::new(),
+                cand_s: Vec::new(),
+                cand_v: Vec::new(),
+                filtered: Vec::new(),
+                sense_budget_left: self.sense_left(m.scene_id),
+                rng,
+                payload: hex(bytes_of(&msg)),
+                timing: DecisionTiming::default(),
+            };
+            let reject = RejectRecord {
+                kind: "latent".into(),
+                seq: m.seq,
+                scene_id: m.scene_id,
+                code: rej.code as u32,
+                name: rej.code.name().into(),
+                detail: rej.detail,
+                count_total,
+                count_code,
+            };
+            return LatentOutcome { msg, record, reject: Some(reject) };
+        }
+
+        let n = scored.s.len();
+        let u = (scored.v.iter().map(|&x| x as f64).sum::<f64>() / n as f64) as f32;
+        let s64: Vec<f64> = scored.s.iter().map(|&x| x as f64).collect();
+        // s is a mean of sigmoids, finite and in [0, 1]: accepts_unchecked applies.
+        let filtered: Vec<usize> = (0..n).filter(|&j| filter.accepts_unchecked(s64[j])).collect();
+        let lambda = self.cfg.decision.lambda;
+        let utility = |j: usize| s64[j] - lambda * scored.v[j] as f64;
+        let argmax = |set: &mut dyn Iterator<Item = usize>| {
+            let mut best: Option<usize> = None;
+            for j in set {
+                if best.is_none_or(|b| utility(j) > utility(b)) {
+                    best = Some(j);
+                }
+            }
+            best
+        };
+        let sense = (u as f64) > self.cfg.decision.tau_u && self.sense_left(m.scene_id) > 0;
+        let (verdict, chosen) = if sense {
+            (Verdict::Sense, None)
+        } else if filtered.is_empty() {
+            (Verdict::Abstain, None)
+        } else {
+            (Verdict::Act, argmax(&mut filtered.iter().copied()))
+        };
+        let reported = chosen.or_else(|| argmax(&mut (0..n)));
+        if verdict == Verdict::Sense {
+            self.use_sense(m.scene_id);
+            msg.viewpoint = (m.view_count % self.cfg.decision.n_viewpoints) as i32;
+        }
+        msg.verdict = verdict as u32;
+        msg.n_filtered = filtered.len() as u32;
+        msg.n_cand = n as u32;
+        msg.u = u;
+        if let Some(j) = reported {
+            msg.s = scored.s[j];
+            msg.v = scored.v[j];
+        }
+        if let Some(j) = chosen {
+            msg.action_index = j as i32;
+            msg.action.copy_from_slice(&scored.cand[j * ACTION_DIM..(j + 1) * ACTION_DIM]);
+        }
+        self.counts.verdicts[verdict as usize] += 1;
+        self.remember(
+            m.seq,
+            Remembered {
+                scene_id: m.scene_id,
+                verdict,
+                action_index: msg.action_index,
+                s_exec: msg.s,
+                q_hat: filter.q_hat,
+                alpha_t: filter.alpha_t,
+                feedback_seen: false,
+                generation: 0,
+            },
+        );
+        let record = DecisionRecord {
+            seq: m.seq,
+            scene_id: m.scene_id,
+            stamp_ns: m.stamp_ns,
+            verdict: msg.verdict,
+            verdict_name: verdict.name().into(),
+            reject_code: 0,
+            reject_name: None,
+            action_index: msg.action_index,
+            viewpoint: msg.viewpoint,
+            n_filtered: msg.n_filtered,
+            n_cand: msg.n_cand,
+            action: j32s(&msg.action),
+            s: J32(msg.s),
+            v: J32(msg.v),
+            u: J32(u),
+            q_hat: J64(filter.q_hat),
+            alpha_t: filter.alpha_t,
+            candidates: if scored.from_rho { "rho" } else { "message" }.into(),
+            cand: if scored.from_rho { j32s(&scored.cand) } else { Vec::new() },
+            cand_s: j32s(&scored.s),
+            cand_v: j32s(&scored.v),
+            filtered: filtered.iter().map(|&j| j as u32).collect(),
+            sense_budget_left: self.sense_left(m.scene_id),
+            rng,
+            payload: hex(bytes_of(&msg)),
+            timing: DecisionTiming::default(),
+        };
+        LatentOutcome { msg, record, reject: None }
+    }
+
+    /// Both stages for one latent.
+    pub fn on_latent(&mut self, m: &LatentMsg, ws: &mut Workspace) -> LatentOutcome {
+        let scored = self.score(m, ws);
+        self.decide(m, scored)
+    }
+
+    fn feedback_check(&self, f: &FeedbackMsg) -> std::result::Result<Remembered, Reject> {
+        let reject = |code, detail: String| Err(Reject { code, detail });
+        if f.success > 1 {
+            return reject(RejectCode::FeedbackBadSuccess, format!("success = {}", f.success));
+        }
+        if !(f.margin.is_finite() && f.slip.is_finite()) {
+            return reject(RejectCode::FeedbackNonFinite, format!("margin = {}, slip = {}", f.margin, f.slip));
+        }
+        if f.slip < 0.0 {
+            return reject(RejectCode::FeedbackNegativeSlip, format!("slip = {}", f.slip));
+        }
+        let Some(entry) = self.decisions.get(&f.decision_seq).copied() else {
+            return reject(
+                RejectCode::FeedbackUnknownDecision,
+                format!("no decision with seq {} in the last {}", f.decision_seq, self.cfg.node.decision_memory),
+            );
+        };
+        if entry.scene_id != f.scene_id {
+            return reject(
+                RejectCode::FeedbackSceneMismatch,
+                format!("scene_id = {}, the decision's is {}", f.scene_id, entry.scene_id),
+            );
+        }
+        if entry.verdict != Verdict::Act {
+            return reject(
+                RejectCode::FeedbackNotActed,
+                format!("decision {} was {}", f.decision_seq, entry.verdict.name()),
+            );
+        }
+        if entry.feedback_seen {
+            return reject(RejectCode::FeedbackDuplicate, format!("decision {} already has feedback", f.decision_seq));
+        }
+        Ok(entry)
+    }
+
+    /// Feedback for an executed action: err_t and the anchored ACI step, or a reject.
+    pub fn on_feedback(&mut self, f: &FeedbackMsg) -> FeedbackOutcome {
+        match self.feedback_check(f) {
+            Err(rej) => {
+                let filter = self.aci.filter();
+                let msg = DecisionMsg {
+                    seq: f.decision_seq,
+                    scene_id: f.scene_id,
+                    stamp_ns: f.stamp_ns,
+                    verdict: Verdict::Rejected as u32,
+                    reject_code: rej.code as u32,
+                    action_index: -1,
+                    viewpoint: -1,
+                    q_hat: filter.q_hat as f32,
+                    alpha_t: filter.alpha_t as f32,
+                    ..DecisionMsg::default()
+                };
+                let (count_total, count_code) = self.count_reject(rej.code);
+                let record = RejectRecord {
+                    kind: "feedback".into(),
+                    seq: f.decision_seq,
+                    scene_id: f.scene_id,
+                    code: rej.code as u32,
+                    name: rej.code.name().into(),
+                    detail: rej.detail,
+                    count_total,
+                    count_code,
+                };
+                FeedbackOutcome::Rejected(msg, record)
+            }
+            Ok(entry) => {
+                if let Some(e) = self.decisions.get_mut(&f.decision_seq) {
+                    e.feedback_seen = true;
+                }
+                let set = PredictionSet::new(entry.s_exec as f64, entry.q_hat);
+                let protocol = self.aci.calibration().protocol();
+                let err = match protocol.rule() {
+                    // Pairwise protocols: the label must be in C(o, a*).
+                    AcceptRule::Singleton => !set.contains(f.success),
+                    // Selected action: every accepted candidate must succeed.
+                    AcceptRule::AboveThreshold => f.success == 0,
+                };
+                let step = self.cfg.aci.enabled.then(|| self.aci.update(err));
+                self.counts.feedback += 1;
+                self.counts.miscovered += u64::from(err);
+                FeedbackOutcome::Applied(AciRecord {
+                    decision_seq: f.decision_seq,
+                    scene_id: f.scene_id,
+                    action_index: entry.action_index,
+                    s_exec: J32(entry.s_exec),
+                    q_hat_decision: J64(entry.q_hat),
+                    alpha_decision: entry.alpha_t,
+                    protocol: protocol.as_str().into(),
+                    prediction_set: match set {
+                        PredictionSet::Empty => "empty",
+                        PredictionSet::Zero => "zero",
+                        PredictionSet::One => "one",
+                        PredictionSet::Both => "both",
+                    }
+                    .into(),
+                    success: f.success,
+                    err,
+                    step,
+                    alpha_next: self.aci.alpha_t(),
+                })
+            }
+        }
+    }
+}

@@ -1,0 +1,332 @@
+//! The iceoryx2 side: services, the serving loop of `decision-node run`.
+//!
+//! Services (DESIGN §4): `ob/<prefix>/latent` (LatentMsg in),
+//! `ob/<prefix>/decision` (DecisionMsg out), `ob/<prefix>/feedback`
+//! (FeedbackMsg in), each with an event companion `<service>/event` whose
+//! notifier the publisher fires after every send. The node sleeps on a WaitSet
+//! attached to the two input listeners (or busy-polls with `node.spin`).
+//! Everyone opens the services with the QoS of [`Qos`], so that whichever
+//! process comes first creates them compatibly (the Python twins in
+//! `obsim.msg` use the same numbers).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+
+use crate::bundle::Bundle;
+use crate::config::NodeConfig;
+use crate::decide::Counts;
+use crate::error::{Error, Result};
+use crate::msg::{DecisionMsg, FeedbackMsg, LatentMsg};
+use crate::session::Session;
+
+/// QoS every participant uses for the three pub/sub services and their events.
+#[derive(Debug, Clone, Copy)]
+pub struct Qos {
+    /// Subscriber buffer (samples beyond it overwrite the oldest).
+    pub buffer: usize,
+    /// Publishers per service.
+    pub max_publishers: usize,
+    /// Subscribers per service.
+    pub max_subscribers: usize,
+    /// Nodes per service.
+    pub max_nodes: usize,
+    /// Notifiers per event service.
+    pub max_notifiers: usize,
+    /// Listeners per event service.
+    pub max_listeners: usize,
+}
+
+impl Qos {
+    /// The QoS with a given buffer (the other numbers are fixed).
+    pub fn with_buffer(buffer: usize) -> Self {
+        Self { buffer, max_publishers: 8, max_subscribers: 8, max_nodes: 32, max_notifiers: 16, max_listeners: 8 }
+    }
+}
+
+/// `ob/<prefix>/<leaf>`.
+pub fn service_name(prefix: &str, leaf: &str) -> String {
+    format!("ob/{prefix}/{leaf}")
+}
+
+/// CLOCK_MONOTONIC in nanoseconds (the clock of every `stamp_ns`).
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the valid timespec it is given.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+fn ipc_err(what: &str, e: impl std::fmt::Debug) -> Error {
+    Error::Ipc(format!("{what}: {e:?}"))
+}
+
+type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type Events = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// Opens (or creates) a pub/sub service and its event companion with [`Qos`].
+///
+/// # Errors
+/// [`Error::Ipc`] (e.g. incompatible types or QoS).
+pub fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    qos: Qos,
+) -> Result<(PubSub<T>, Events)> {
+    let svc_name: ServiceName = name.try_into().map_err(|e| ipc_err(name, e))?;
+    let svc = node
+        .service_builder(&svc_name)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(qos.buffer)
+        .history_size(0)
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes)
+        .open_or_create()
+        .map_err(|e| ipc_err(name, e))?;
+    let ev_name_s = format!("{name}/event");
+    let ev_name: ServiceName = ev_name_s.as_str().try_into().map_err(|e| ipc_err(&ev_name_s, e))?;
+    let ev = node
+        .service_builder(&ev_name)
+        .event()
+        .max_notifiers(qos.max_notifiers)
+        .max_listeners(qos.max_listeners)
+        .max_nodes(qos.max_nodes)
+        .open_or_create()
+        .map_err(|e| ipc_err(&ev_name_s, e))?;
+    Ok((svc, ev))
+}
+
+/// Options of [`serve`] beyond the config.
+#[derive(Debug, Default, Clone)]
+pub struct ServeOptions {
+    /// Stop when set (checked at least every 50 ms).
+    pub stop: Option<Arc<AtomicBool>>,
+    /// Print the ready line and the closing counts.
+    pub announce: bool,
+    /// Keep per-decision latencies in the summary.
+    pub collect_latencies: bool,
+}
+
+/// What a finished [`serve`] reports.
+#[derive(Debug, Clone, Default)]
+pub struct ServeSummary {
+    /// Verdict and reject counts.
+    pub counts: Counts,
+    /// Receive-to-publish per decision, ns (when collected).
+    pub recv_to_publish_ns: Vec<u64>,
+    /// Receive-to-logged (publish and both log records written) per decision, ns.
+    pub recv_to_logged_ns: Vec<u64>,
+    /// Messages written to the log.
+    pub logged: u64,
+    /// Why the loop ended.
+    pub stopped_by: String,
+}
+
+struct Ports {
+    latent_sub: Subscriber<ipc::Service, LatentMsg, ()>,
+    latent_listener: Listener<ipc::Service>,
+    feedback_sub: Subscriber<ipc::Service, FeedbackMsg, ()>,
+    feedback_listener: Listener<ipc::Service>,
+    decision_pub: Publisher<ipc::Service, DecisionMsg, ()>,
+    decision_notifier: Notifier<ipc::Service>,
+}
+
+/// The `/ob/config` record.
+pub fn config_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
+    let cal = &bundle.calibration;
+    serde_json::json!({
+        "format": "ob.log.v1",
+        "node_version": env!("CARGO_PKG_VERSION"),
+        "seed": cfg.node.seed,
+        "config": serde_json::to_value(cfg).unwrap_or(serde_json::Value::Null),
+        "bundle": {
+            "dir": bundle.dir.display().to_string(),
+            "manifest": bundle.manifest,
+            "manifest_sha256": bundle.manifest_sha256,
+            "calibration_sha256": bundle.calibration_sha256,
+            "calibration": {"alpha": cal.alpha(), "protocol": cal.protocol().as_str(), "n": cal.n(), "bundle_hash": cal.bundle_hash()},
+            "latent_dim": bundle.head.latent_dim(),
+            "head_parameters": bundle.head.n_parameters(),
+        },
+        "message_types": crate::msg::layout(),
+    })
+}
+
+/// Runs the node until SIGTERM/SIGINT (or the stop flag), then finishes the log.
+///
+/// # Errors
+/// [`Error::Ipc`] when a service cannot be opened, [`Error::Mcap`]/[`Error::Io`]
+/// for the log.
+pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<ServeSummary> {
+    let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| ipc_err("create node", e))?;
+    // Installs iceoryx2's SIGINT/SIGTERM handlers before anything can arrive.
+    let _ = node.wait(Duration::ZERO);
+    let qos = Qos::with_buffer(cfg.node.buffer);
+    let prefix = &cfg.node.prefix;
+    let (latent_svc, latent_ev) = open_service::<LatentMsg>(&node, &service_name(prefix, "latent"), qos)?;
+    let (feedback_svc, feedback_ev) = open_service::<FeedbackMsg>(&node, &service_name(prefix, "feedback"), qos)?;
+    let (decision_svc, decision_ev) = open_service::<DecisionMsg>(&node, &service_name(prefix, "decision"), qos)?;
+    let ports = Ports {
+        latent_sub: latent_svc.subscriber_builder().create().map_err(|e| ipc_err("latent subscriber", e))?,
+        latent_listener: latent_ev.listener_builder().create().map_err(|e| ipc_err("latent listener", e))?,
+        feedback_sub: feedback_svc.subscriber_builder().create().map_err(|e| ipc_err("feedback subscriber", e))?,
+        feedback_listener: feedback_ev.listener_builder().create().map_err(|e| ipc_err("feedback listener", e))?,
+        decision_pub: decision_svc.publisher_builder().create().map_err(|e| ipc_err("decision publisher", e))?,
+        decision_notifier: decision_ev.notifier_builder().create().map_err(|e| ipc_err("decision notifier", e))?,
+    };
+    let mut session = Session::create(bundle, cfg.clone())?;
+    session.collect = opts.collect_latencies;
+    let mut batch: Vec<(LatentMsg, u64)> = Vec::with_capacity(cfg.node.buffer);
+    let publish = |msg: DecisionMsg| -> Result<()> {
+        let sample = ports.decision_pub.loan_uninit().map_err(|e| ipc_err("loan decision", e))?;
+        sample.write_payload(msg).send().map_err(|e| ipc_err("send decision", e))?;
+        ports.decision_notifier.notify().map_err(|e| ipc_err("notify decision", e))?;
+        Ok(())
+    };
+    let mut process = |session: &mut Session| -> Result<usize> {
+        let mut publish = publish;
+        let mut handled = 0;
+        while let Some(sample) = ports.feedback_sub.receive().map_err(|e| ipc_err("receive feedback", e))? {
+            let f = *sample.payload();
+            drop(sample);
+            session.feedback(&f, monotonic_ns(), &mut publish)?;
+            handled += 1;
+        }
+        batch.clear();
+        while let Some(sample) = ports.latent_sub.receive().map_err(|e| ipc_err("receive latent", e))? {
+            let m = *sample.payload();
+            drop(sample);
+            batch.push((m, monotonic_ns()));
+        }
+        if !batch.is_empty() {
+            session.latents(&batch, &mut publish)?;
+            handled += batch.len();
+        }
+        Ok(handled)
+    };
+    if opts.announce {
+        println!(
+            "decision-node ready prefix={} log={} spin={} threads={}",
+            prefix,
+            cfg.node.log.display(),
+            cfg.node.spin,
+            cfg.node.threads
+        );
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+    }
+    let flush_idle = Duration::from_millis(cfg.node.flush_idle_ms);
+    let stop_requested = || opts.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
+    let mut last_activity = Instant::now();
+    let mut last_cleanup = Instant::now();
+    let result: Result<String> = (|| {
+        if cfg.node.spin {
+            let mut idle_loops: u64 = 0;
+            loop {
+                if process(&mut session)? > 0 {
+                    idle_loops = 0;
+                    last_activity = Instant::now();
+                    continue;
+                }
+                idle_loops += 1;
+                if idle_loops.is_multiple_of(1024) {
+                    if let Err(e) = node.wait(Duration::ZERO) {
+                        return Ok(format!("{e:?}"));
+                    }
+                    if stop_requested() {
+                        return Ok("stop flag".into());
+                    }
+                    if session.log.pending() > 0 && last_activity.elapsed() >= flush_idle {
+                        session.log.flush()?;
+                    }
+                    if last_cleanup.elapsed() > Duration::from_secs(5) {
+                        let _ = node.try_cleanup_dead_nodes();
+                        last_cleanup = Instant::now();
+                    }
+                }
+                std::hint::spin_loop();
+            }
+        }
+        let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| ipc_err("waitset", e))?;
+        let _g1 = waitset.attach_notification(&ports.latent_listener).map_err(|e| ipc_err("attach latent", e))?;
+        let _g2 = waitset.attach_notification(&ports.feedback_listener).map_err(|e| ipc_err("attach feedback", e))?;
+        loop {
+            // Messages that arrived before the listeners were attached, or
+            // whose notification was coalesced, are drained here as well.
+            let _ = ports.latent_listener.try_wait(|_| {});
+            let _ = ports.feedback_listener.try_wait(|_| {});
+            if process(&mut session)? > 0 {
+                last_activity = Instant::now();
+            }
+            if stop_requested() {
+                return Ok("stop flag".into());
+            }
+            let mut timeout = if session.log.pending() > 0 {
+                flush_idle.saturating_sub(last_activity.elapsed())
+            } else {
+                Duration::from_secs(5)
+            };
+            if opts.stop.is_some() {
+                timeout = timeout.min(Duration::from_millis(50));
+            }
+            if timeout.is_zero() {
+                session.log.flush()?;
+                continue;
+            }
+            let r = waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+                .map_err(|e| ipc_err("waitset wait", e))?;
+            match r {
+                WaitSetRunResult::TerminationRequest => return Ok("SIGTERM".into()),
+                WaitSetRunResult::Interrupt => return Ok("SIGINT".into()),
+                WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
+            }
+            if last_cleanup.elapsed() > Duration::from_secs(5) {
+                let _ = node.try_cleanup_dead_nodes();
+                last_cleanup = Instant::now();
+            }
+        }
+    })();
+    let stopped_by = match result {
+        Ok(s) => s,
+        Err(e) => {
+            // Keep what was logged readable before reporting the error.
+            let _ = session.finish();
+            return Err(e);
+        }
+    };
+    session.finish()?;
+    let summary = ServeSummary {
+        counts: session.engine.counts().clone(),
+        recv_to_publish_ns: std::mem::take(&mut session.recv_to_publish_ns),
+        recv_to_logged_ns: std::mem::take(&mut session.recv_to_logged_ns),
+        logged: session.log.written(),
+        stopped_by,
+    };
+    if opts.announce {
+        let c = &summary.counts;
+        eprintln!(
+            "decision-node stopped ({}): act {} abstain {} sense {} rejected {} (rejects total {}), feedback {}, logged {} messages to {}",
+            summary.stopped_by,
+            c.verdicts[0],
+            c.verdicts[1],
+            c.verdicts[2],
+            c.verdicts[3],
+            c.rejects_total,
+            c.feedback,
+            summary.logged,
+            cfg.node.log.display()
+        );
+    }
+    Ok(summary)
+}

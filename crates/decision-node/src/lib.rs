@@ -1,0 +1,21 @@
+#![doc = include_str!("../README.md")]
+#![deny(missing_docs)]
+
+pub mod bench;
+pub mod bundle;
+pub mod config;
+pub mod decide;
+pub mod error;
+pub mod ipc;
+pub mod log;
+pub mod msg;
+pub mod record;
+pub mod replay;
+pub mod rng;
+pub mod session;
+
+pub use bundle::Bundle;
+pub use config::NodeConfig;
+pub use decide::{Engine, FeedbackOutcome, LatentOutcome, Scored, Workspace};
+pub use error::{Error, Result};
+pub use msg::{DecisionMsg, FeedbackMsg, LatentMsg, RejectCode, Verdict};

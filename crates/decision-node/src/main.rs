@@ -1,0 +1,246 @@
+//! `decision-node`: run, replay, inspect, bench (see the crate README).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use decision_node::bench::{BenchOptions, bench};
+use decision_node::ipc::{ServeOptions, serve};
+use decision_node::log::read_log;
+use decision_node::replay::{inspect, replay};
+use decision_node::{Bundle, NodeConfig};
+
+#[derive(Parser)]
+#[command(name = "decision-node", version, about = "The outcome-bottleneck decision node (Algorithm 2) over iceoryx2")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Serve decisions until SIGTERM/SIGINT, logging everything to MCAP.
+    Run {
+        /// The exported bundle folder.
+        #[arg(long)]
+        bundle: PathBuf,
+        /// The node config (TOML); defaults apply without it.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Calibration file instead of BUNDLE/calibration.json.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Overrides node.prefix.
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Overrides node.seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Overrides node.log.
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Overrides node.threads.
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Busy-poll instead of sleeping on the WaitSet.
+        #[arg(long)]
+        spin: bool,
+    },
+    /// Re-execute a log's inputs and compare every output bit for bit
+    /// (exit 0 identical, 1 divergence, 2 error).
+    Replay {
+        /// The MCAP log.
+        log: PathBuf,
+        /// The bundle the log was written with.
+        #[arg(long)]
+        bundle: PathBuf,
+        /// Calibration file instead of BUNDLE/calibration.json.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Scoring threads (the result does not depend on it).
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Replay the readable part of a log that lacks its summary (after a kill).
+        #[arg(long)]
+        allow_truncated: bool,
+    },
+    /// Summarise a log: verdicts, rejects, coverage, latency percentiles.
+    Inspect {
+        /// The MCAP log.
+        log: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Latency percentiles in process and over iceoryx2.
+    Bench {
+        /// The bundle (default: tests/fixtures/bundle-tiny).
+        #[arg(long, default_value = "tests/fixtures/bundle-tiny")]
+        bundle: PathBuf,
+        /// Node config to start from.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Latent samples K.
+        #[arg(long, default_value_t = 32)]
+        k: usize,
+        /// Candidates N_a.
+        #[arg(long, default_value_t = 8)]
+        n_a: usize,
+        /// In-process decisions.
+        #[arg(long, default_value_t = 2000)]
+        n: usize,
+        /// Round trips over iceoryx2 (0 skips).
+        #[arg(long, default_value_t = 1000)]
+        ipc_n: usize,
+        /// Scoring threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Busy-poll in node and client.
+        #[arg(long)]
+        spin: bool,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the message layout (the content of schemas/messages.layout.json).
+    Layout,
+}
+
+fn load_config(path: Option<&PathBuf>) -> Result<NodeConfig> {
+    Ok(match path {
+        Some(p) => NodeConfig::read(p)?,
+        None => NodeConfig::default(),
+    })
+}
+
+fn quiet_iceoryx() {
+    if std::env::var_os("IOX2_LOG_LEVEL").is_none() {
+        iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    }
+}
+
+fn real_main() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run { bundle, config, calibration, prefix, seed, log, threads, spin } => {
+            quiet_iceoryx();
+            let mut cfg = load_config(config.as_ref())?;
+            let cfg_name = config.clone().unwrap_or_else(|| PathBuf::from("(defaults)"));
+            if let Some(p) = prefix {
+                cfg.node.prefix = p;
+            }
+            if let Some(s) = seed {
+                cfg.node.seed = s;
+            }
+            if let Some(l) = log {
+                cfg.node.log = l;
+            }
+            if let Some(t) = threads {
+                cfg.node.threads = t;
+            }
+            cfg.node.spin |= spin;
+            cfg.validate(&cfg_name)?;
+            let bundle = Bundle::load(&bundle, calibration.as_deref())
+                .with_context(|| format!("refusing bundle {}", bundle.display()))?;
+            serve(&bundle, cfg, ServeOptions { stop: None, announce: true, collect_latencies: false })?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Replay { log, bundle, calibration, threads, allow_truncated } => {
+            let contents = read_log(&log)?;
+            if let Some(t) = &contents.truncated {
+                if !allow_truncated {
+                    bail!(
+                        "{}: the log is truncated ({t}); pass --allow-truncated to replay its readable part",
+                        log.display()
+                    );
+                }
+                eprintln!("warning: {}: {t}; replaying the readable part", log.display());
+            }
+            let bundle = Bundle::load(&bundle, calibration.as_deref())
+                .with_context(|| format!("refusing bundle {}", bundle.display()))?;
+            let report = replay(&contents, &bundle, threads.max(1))?;
+            match report.divergence {
+                None => {
+                    println!(
+                        "replay identical: {} inputs, {} outputs compared bit for bit ({} threads)",
+                        report.inputs, report.compared, threads
+                    );
+                    Ok(ExitCode::SUCCESS)
+                }
+                Some(d) => {
+                    println!("replay diverged after {} identical outputs: {d}", report.compared);
+                    Ok(ExitCode::from(1))
+                }
+            }
+        }
+        Command::Inspect { log, json } => {
+            let contents = read_log(&log)?;
+            let summary = inspect(&contents);
+            if json {
+                println!("{summary}");
+            } else {
+                print_summary(&summary);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { bundle, config, k, n_a, n, ipc_n, threads, spin, json } => {
+            quiet_iceoryx();
+            let cfg = load_config(config.as_ref())?;
+            let bundle =
+                Bundle::load(&bundle, None).with_context(|| format!("refusing bundle {}", bundle.display()))?;
+            let report = bench(&bundle, &cfg, &BenchOptions { k, n_a, n, threads, ipc_n, spin })?;
+            if json {
+                println!("{report}");
+            } else {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Layout => {
+            println!("{}", serde_json::to_string_pretty(&decision_node::msg::layout())?);
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_summary(s: &serde_json::Value) {
+    let get = |p: &str| s.pointer(p).map_or_else(|| "-".to_string(), |v| v.to_string());
+    println!("log            {}", get("/file"));
+    println!("complete       {}  {}", get("/complete"), s.get("truncated").and_then(|t| t.as_str()).unwrap_or(""));
+    println!("messages       {}", get("/messages"));
+    println!("prefix/seed/K  {} / {} / {}", get("/prefix"), get("/seed"), get("/k"));
+    println!("latents        {}", get("/latents"));
+    println!(
+        "verdicts       act {}  abstain {}  sense {}  rejected {}",
+        get("/verdicts/act"),
+        get("/verdicts/abstain"),
+        get("/verdicts/sense"),
+        get("/verdicts/rejected")
+    );
+    println!("act rate       {}", get("/act_rate"));
+    println!("abstention     {}", get("/abstention_rate"));
+    println!("feedback       {} ({} applied)", get("/feedback"), get("/feedback_applied"));
+    println!("coverage       {}  (empirical, executed actions)", get("/empirical_coverage"));
+    println!("success (act)  {}", get("/success_rate_when_acting"));
+    println!("alpha_t last   {}", get("/alpha_t_last"));
+    println!("rejects        {}", get("/rejects"));
+    println!(
+        "latency (us)   p50 {}  p90 {}  p99 {}  max {}  (receive to publish, n = {})",
+        get("/latency_recv_to_publish/p50_us"),
+        get("/latency_recv_to_publish/p90_us"),
+        get("/latency_recv_to_publish/p99_us"),
+        get("/latency_recv_to_publish/max_us"),
+        get("/latency_recv_to_publish/n")
+    );
+}
+
+fn main() -> ExitCode {
+    match real_main() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("decision-node: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
