@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from pathlib import Path
 
@@ -37,6 +39,71 @@ def _export_head(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit(args: argparse.Namespace) -> int:
+    from obtrain.config import load_fit_config
+    from obtrain.fit import TrainingDiverged, fit
+
+    config = load_fit_config(args.config, args.set)
+    try:
+        result = fit(
+            args.data,
+            config,
+            args.out,
+            resume=args.resume,
+            threads=args.threads,
+            init_weights=args.init_weights,
+            progress=not args.no_progress,
+        )
+    except TrainingDiverged as exc:
+        print(f"obtrain fit: {exc}", file=sys.stderr)
+        return 3
+    if int(os.environ.get("RANK", "0")) == 0 and result.history:
+        last = result.history[-1]
+        print(
+            f"fit: {len(result.history)} epochs -> {args.out}; val within-scene AUC "
+            f"{last['val_within_auc']}, pooled {last['val_pooled_auc']}, R {last['val_R_nats']} nats"
+        )
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from obtrain.export import export_bundle
+
+    out = export_bundle(args.run, args.out)
+    print(f"bundle -> {out}")
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from obtrain.calibrate import calibrate_bundle
+
+    cal = calibrate_bundle(args.bundle, args.data, args.fold, args.alpha, args.protocol, args.seed, args.k)
+    print(
+        f"calibration: protocol {cal.protocol}, n = {cal.n}, alpha = {cal.alpha}, rank {cal.rank}, "
+        f"q_hat = {cal.q_hat:.6f} -> {args.bundle / 'calibration.json'}"
+    )
+    return 0
+
+
+def _score(args: argparse.Namespace) -> int:
+    from obtrain.score import score_command
+
+    result = score_command(args.bundle, args.data, args.fold, args.k, args.seed, args.out, args.scores_out)
+    print(json.dumps(result, default=float))
+    return 0
+
+
+def _baseline(args: argparse.Namespace) -> int:
+    from obtrain.data import load_dataset
+    from obtrain.score import baseline_scores, fold_metrics
+
+    ds = load_dataset(args.data, ("train", args.fold))
+    fold = ds.folds[args.fold]
+    s = baseline_scores(args.kind, ds.folds["train"], fold, args.seed)
+    print(json.dumps({"baseline": args.kind, "fold": args.fold, **fold_metrics(s, fold)}, default=float))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="obtrain", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -50,12 +117,65 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--action-layers", type=_widths, default=None, help="e.g. 256,256")
     p.add_argument("--trunk-layers", type=_widths, default=None, help="e.g. 256,256")
     p.set_defaults(func=_export_head)
+
+    p = sub.add_parser("fit", help="train encoder + head (Algorithm 1)")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder (DESIGN §6)")
+    p.add_argument("--config", type=Path, default=None, help="TOML config (configs/train/*.toml)")
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")
+    p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoint.pt")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--init-weights", type=Path, default=None, help="local torchvision ResNet-18 state dict")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_fit)
+
+    p = sub.add_parser("export", help="write the bundle (head, encoder, manifest) of a run")
+    p.add_argument("--run", type=Path, required=True, help="run folder or checkpoint")
+    p.add_argument("--out", type=Path, required=True, help="bundle folder")
+    p.set_defaults(func=_export)
+
+    p = sub.add_parser("calibrate", help="conformal calibration of a bundle (writes calibration.json)")
+    p.add_argument("--bundle", type=Path, required=True)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--fold", default="cal")
+    p.add_argument("--alpha", type=float, default=0.1)
+    p.add_argument(
+        "--protocol", choices=("one-per-scene", "all-pairs", "selected-action"), default="one-per-scene"
+    )
+    p.add_argument("--seed", type=int, default=0, help="candidate choice and latent-noise seed")
+    p.add_argument("--k", type=int, default=8, help="latent samples K")
+    p.set_defaults(func=_calibrate)
+
+    p = sub.add_parser("score", help="score a fold through the Rust head; metrics as JSON")
+    p.add_argument("--bundle", type=Path, required=True)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--fold", default="test")
+    p.add_argument("--k", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None, help="metrics JSON file")
+    p.add_argument("--scores-out", type=Path, default=None, help="npz of s, v, mu, logvar")
+    p.set_defaults(func=_score)
+
+    p = sub.add_parser("baseline", help="random / majority baselines on a fold")
+    p.add_argument("--kind", choices=("random", "majority"), required=True)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--fold", default="test")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_baseline)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    from obtrain.config import ConfigError
+    from obtrain.data import DatasetError
+    from obtrain.encoder import EncoderLoadError, InitWeightsError
+
     args = build_parser().parse_args(argv)
-    code: int = args.func(args)
+    try:
+        code: int = args.func(args)
+    except (ConfigError, DatasetError, InitWeightsError, EncoderLoadError) as exc:
+        print(f"obtrain {args.command}: {exc}", file=sys.stderr)
+        return 2
     return code
 
 

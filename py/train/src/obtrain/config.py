@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import tomllib
 
 #: Head outputs per (z, a) pair, in storage order (DESIGN §3, Eq. headfactor).
 OUTPUT_NAMES: tuple[str, ...] = (
@@ -66,3 +70,213 @@ def config_hash(config: object) -> str:
     """sha256 of a configuration's canonical JSON (sorted keys, no spaces)."""
     blob = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# ---------------------------------------------------------------------------
+# Training configuration (TOML, unknown keys rejected)
+# ---------------------------------------------------------------------------
+
+ENCODER_KINDS = ("resnet18", "small_cnn", "mlp", "state_mlp")
+ESTIMATORS = ("marg", "post")
+AUTOCAST = ("bf16", "none")
+
+
+class ConfigError(ValueError):
+    """A training configuration that cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Encoder and head layout (paper, "Corpus, Architecture, and Training").
+
+    ``encoder``: ``resnet18`` (4-channel stem, the paper's encoder), ``small_cnn``
+    (fast CPU runs), ``mlp`` (vector observations: the synthetic oracle) or
+    ``state_mlp`` (the privileged-state baseline on the 14-vector).
+    ``views``: views fused per scene (0 = all of the dataset's views).
+    """
+
+    encoder: str = "resnet18"
+    latent_dim: int = 64
+    features: int = 256
+    mlp_hidden: tuple[int, ...] = (256, 256)
+    head_hidden: int = 256
+    views: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mlp_hidden", tuple(int(w) for w in self.mlp_hidden))
+        if self.encoder not in ENCODER_KINDS:
+            raise ValueError(f"encoder must be one of {ENCODER_KINDS}, got {self.encoder!r}")
+        if self.latent_dim <= 0 or self.latent_dim > 64:
+            raise ValueError(f"latent_dim must be in 1..64 (LatentMsg holds 64), got {self.latent_dim}")
+        for name in ("features", "head_hidden"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.views < 0:
+            raise ValueError(f"views must be >= 0, got {self.views}")
+
+    def head_config(self) -> HeadConfig:
+        return HeadConfig(latent_dim=self.latent_dim, hidden=self.head_hidden)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Algorithm 1 and its variants; defaults are the paper's.
+
+    ``estimator``: ``marg`` (Eq. estimators, the marginal estimator used by all
+    reported models) or ``post``. ``samples`` is K. ``beta_*`` multiply the
+    distortions (Eq. loss). ``rate_anneal_epochs`` is E_R of w_R = min(1, e/E_R);
+    ``warmup_epochs`` is the deterministic warmup (z = mu, no sampling, for
+    epochs e <= warmup_epochs). ``deterministic`` is the point-estimate system
+    of E7 (z = mu always, no KL); ``constant_z`` replaces z by zeros (E8 (ii)).
+    """
+
+    epochs: int = 60
+    batch_size: int = 128
+    lr: float = 5e-4
+    weight_decay: float = 1e-4
+    samples: int = 8
+    estimator: str = "marg"
+    beta_succ: float = 300.0
+    beta_margin: float = 1e-2
+    beta_slip: float = 1e-2
+    rate_anneal_epochs: int = 15
+    warmup_epochs: int = 10
+    deterministic: bool = False
+    constant_z: bool = False
+    grad_clip: float = 1.0
+    autocast: str = "bf16"
+    seed: int = 0
+    init_weights: str = ""
+    exclude_objects: tuple[int, ...] = ()
+    max_train_scenes: int = 0
+    val_samples_seed: int = 12345
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "exclude_objects", tuple(int(o) for o in self.exclude_objects))
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.autocast not in AUTOCAST:
+            raise ValueError(f"autocast must be one of {AUTOCAST}, got {self.autocast!r}")
+        for name in ("epochs", "batch_size", "samples"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("rate_anneal_epochs",):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("warmup_epochs", "max_train_scenes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("lr", "beta_succ", "beta_margin", "beta_slip", "grad_clip"):
+            v = getattr(self, name)
+            if not (v > 0 and v < float("inf")):
+                raise ValueError(f"{name} must be positive and finite, got {v}")
+        if self.weight_decay < 0:
+            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay}")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """A whole training run: ``[model]`` and ``[train]`` tables of a TOML file."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict[str, dict[str, object]]:
+        out: dict[str, dict[str, object]] = {}
+        for section in ("model", "train"):
+            d = asdict(getattr(self, section))
+            out[section] = {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        return out
+
+    def hash(self) -> str:
+        return config_hash(self.to_dict())
+
+
+_SECTIONS: dict[str, type] = {"model": ModelConfig, "train": TrainConfig}
+
+
+def _coerce(section: str, key: str, value: object, default: object, where: str) -> object:
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: [{section}] {key} must be a boolean, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: [{section}] {key} must be an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: [{section}] {key} must be a number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: [{section}] {key} must be a string, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
+            raise ConfigError(f"{where}: [{section}] {key} must be a list of integers, got {value!r}")
+        return tuple(value)
+    raise ConfigError(f"{where}: [{section}] {key}: unsupported type")
+
+
+def fit_config_from_dict(data: dict[str, object], where: str = "<config>") -> FitConfig:
+    """Builds a :class:`FitConfig`, rejecting unknown tables and keys (named with ``where``)."""
+    for section in data:
+        if section not in _SECTIONS:
+            raise ConfigError(f"{where}: unknown table [{section}] (known: {', '.join(_SECTIONS)})")
+    parts: dict[str, object] = {}
+    for section, cls in _SECTIONS.items():
+        table = data.get(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: [{section}] must be a table")
+        defaults = cls()
+        known = {f.name for f in dataclasses.fields(cls)}
+        kwargs: dict[str, object] = {}
+        for key, value in table.items():
+            if key not in known:
+                raise ConfigError(
+                    f"{where}: unknown key {key!r} in [{section}] (known: {', '.join(sorted(known))})"
+                )
+            kwargs[key] = _coerce(section, key, value, getattr(defaults, key), where)
+        try:
+            parts[section] = cls(**kwargs)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: [{section}] {exc}") from exc
+    return FitConfig(**parts)  # type: ignore[arg-type]
+
+
+def parse_override(text: str) -> tuple[str, str, object]:
+    """``section.key=value`` with the value parsed as TOML (bare words as strings)."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    lhs, rhs = text.split("=", 1)
+    section, key = lhs.strip().split(".", 1)
+    try:
+        value = tomllib.loads(f"v = {rhs.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = rhs.strip()
+    return section, key, value
+
+
+def load_fit_config(path: Path | None, overrides: list[str] | None = None) -> FitConfig:
+    """Reads a TOML training config and applies ``--set section.key=value`` overrides."""
+    data: dict[str, object] = {}
+    where = "<defaults>"
+    if path is not None:
+        where = str(path)
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError as exc:
+            raise ConfigError(f"{path}: no such config file") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    for text in overrides or []:
+        section, key, value = parse_override(text)
+        table = data.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: [{section}] must be a table")
+        table[key] = value
+        where = f"{where} (with --set overrides)" if "--set" not in where else where
+    return fit_config_from_dict(data, where)

@@ -118,3 +118,38 @@ def load_checkpoint(path: Path) -> tuple[OutcomeHead, str]:
     model = OutcomeHead(config)
     model.load_state_dict(ckpt["head_state"])
     return model, str(ckpt.get("config_hash", ""))
+
+
+BUNDLE_CORE = ("head.safetensors", "head.json", "encoder.safetensors", "encoder.json")
+
+
+def bundle_hash(out_dir: Path) -> str:
+    """sha256 over the sorted ``name:sha256`` lines of the head and encoder files.
+
+    ``calibration.json`` records it, so a calibration is tied to the model it was computed with.
+    """
+    lines = [f"{name}:{sha256_file(out_dir / name)}" for name in BUNDLE_CORE if (out_dir / name).is_file()]
+    return hashlib.sha256("\n".join(lines).encode()).hexdigest()
+
+
+def export_bundle(run: Path, out_dir: Path) -> Path:
+    """Writes head, encoder and manifest of a training run into ``out_dir`` (DESIGN §3).
+
+    ``calibration.json`` is added by ``obtrain calibrate``, which refreshes the manifest.
+    """
+    from obtrain.encoder import export_encoder
+    from obtrain.fit import load_run
+
+    model, config, ckpt = load_run(run)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stale = out_dir / "calibration.json"
+    if stale.exists():  # a calibration of another model must not ride along
+        stale.unlink()
+    chash = str(ckpt["config_hash"])
+    save_file(head_tensors(model.head), str(out_dir / "head.safetensors"))
+    (out_dir / "head.json").write_text(json.dumps(head_spec(model.head, chash), indent=2) + "\n")
+    export_encoder(
+        model.encoder, out_dir, chash, point_estimate=config.train.deterministic or config.train.constant_z
+    )
+    write_manifest(out_dir, str(ckpt.get("dataset_manifest_hash")))
+    return out_dir

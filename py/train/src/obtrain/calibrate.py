@@ -1,0 +1,66 @@
+"""Split-conformal calibration of a bundle (paper, "Pairwise Conformal Filtering").
+
+All conformal logic is the Rust crate's (``outcome_bottleneck.conformal``); this
+module scores the calibration fold through the deployed path
+(:func:`obtrain.score.score_fold`) and hands the scores to the crate:
+
+- ``one-per-scene`` (default): the crate's seeded outcome-independent choice of
+  one candidate per scene (:func:`obtrain.score.chosen_pairs`, scenes whose
+  choice is not executable are left out); the coverage theorem applies.
+- ``all-pairs``: every executable pair; descriptive only (clustered scores).
+- ``selected-action``: the crate's selected-action calibrator over whole scenes;
+  non-executable candidates enter as s = 0 failures (conservative: they can
+  only lower the per-scene maximum over failures when no other failure exists).
+
+``calibration.json`` records the bundle hash (head + encoder files), and the
+manifest is refreshed to include it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+import outcome_bottleneck as ob
+import outcome_bottleneck.conformal
+from obtrain.data import load_dataset
+from obtrain.export import MANIFEST, bundle_hash, write_manifest
+from obtrain.score import chosen_pairs, score_fold
+
+PROTOCOLS = ("one-per-scene", "all-pairs", "selected-action")
+
+
+def calibrate_bundle(
+    bundle: Path,
+    data: Path,
+    fold_name: str = "cal",
+    alpha: float = 0.1,
+    protocol: str = "one-per-scene",
+    seed: int = 0,
+    k: int = 8,
+) -> ob.conformal.Calibration:
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    ds = load_dataset(data, (fold_name,))
+    fold = ds.folds[fold_name]
+    s = score_fold(bundle, fold, k, seed)["s"].astype(np.float64)
+    conf = ob.conformal
+    if protocol == "one-per-scene":
+        scenes, cand = chosen_pairs(fold, seed)
+        unit = conf.scores(s[scenes, cand], fold.success[scenes, cand])
+        cal = conf.Calibration.from_scores("one-per-scene", unit, alpha)
+    elif protocol == "all-pairs":
+        m = fold.executable
+        cal = conf.Calibration.from_scores("all-pairs", conf.scores(s[m], fold.success[m]), alpha)
+    else:
+        s_sel = np.where(fold.executable, s, 0.0)
+        y_sel = np.where(fold.executable, fold.success, 0).astype(np.uint8)
+        cal = conf.Calibration.selected_action(s_sel, y_sel, alpha)
+    cal = cal.with_bundle_hash(bundle_hash(bundle))
+    cal.write(bundle / "calibration.json")
+    old = bundle / MANIFEST
+    dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
+    write_manifest(bundle, dataset_hash)
+    return cal

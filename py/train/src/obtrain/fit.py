@@ -1,0 +1,506 @@
+"""Training (Algorithm 1): ``obtrain fit --data DIR --config FILE --out RUN``.
+
+A run folder holds ``config.json`` (resolved config, seeds, git commit, dataset
+manifest hash, world size), ``metrics.jsonl`` (one JSON object per epoch) and
+``checkpoint.pt`` (the last epoch whose every step had a finite loss; written
+atomically, so a diverging epoch never replaces it).
+
+Randomness: every draw derives from ``train.seed`` through
+``torch.Generator().manual_seed(hash(seed, purpose, epoch, step))``: the
+shuffling of epoch e, the encoder noise eps of each step, and the validation
+noise (``train.val_samples_seed``). Model initialisation uses
+``torch.manual_seed(seed)``. A resumed run therefore continues exactly as an
+uninterrupted one, and a data-parallel run draws the same global batch and the
+same eps as one process (each rank takes its slice).
+
+Data parallel: under ``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped
+in DistributedDataParallel (gloo on CPU, nccl on GPU); every rank reads the
+whole dataset, takes a contiguous slice of each global batch, and normalises
+the loss by the all-reduced weight and scene totals, so the averaged gradient
+equals the one-process gradient of the global batch. Rank 0 writes the run
+folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from obtrain.config import FitConfig, HeadConfig
+from obtrain.data import Dataset, Fold, load_dataset
+from obtrain.encoder import Encoder, build_encoder
+from obtrain.export import git_commit
+from obtrain.head import OutcomeHead
+from obtrain.loss import (
+    OUTCOMES,
+    LossWeights,
+    head_cross_batch,
+    is_warmup,
+    outcome_loss,
+    rate_weight,
+)
+from obtrain.metrics import action_response, pooled_auc, within_scene_auc
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.jsonl"
+RUN_CONFIG = "config.json"
+
+
+class TrainingDiverged(RuntimeError):
+    """A non-finite loss; the last good checkpoint is kept."""
+
+
+def _seed_for(*parts: int) -> int:
+    h = 1469598103934665603
+    for p in parts:
+        h = ((h ^ (p & 0xFFFFFFFFFFFFFFFF)) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
+    return h & 0x7FFFFFFFFFFFFFFF
+
+
+PURPOSE_SHUFFLE, PURPOSE_EPS, PURPOSE_VAL = 1, 2, 3
+
+
+class OutcomeModel(nn.Module):
+    """Encoder + head; ``forward`` is the whole training forward (one DDP call)."""
+
+    def __init__(self, encoder: Encoder, head: OutcomeHead, constant_z: bool = False) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.head = head
+        self.constant_z = constant_z
+
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, logvar = self.encoder(obs)
+        if self.constant_z:
+            # E8 (ii): the representation is replaced by a constant; the
+            # encoder output is multiplied by zero to keep the graph connected.
+            return mu * 0.0, logvar * 0.0
+        return mu, logvar
+
+    def forward(
+        self, obs: torch.Tensor, actions: torch.Tensor, eps: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(head outputs (B, K, N_a, 6), mu, logvar); ``eps=None`` means z = mu."""
+        mu, logvar = self.encode(obs)
+        if eps is None:
+            z = mu[:, None, :]
+        else:
+            z = mu[:, None, :] + torch.exp(0.5 * logvar)[:, None, :] * eps
+        return head_cross_batch(self.head, z, actions), mu, logvar
+
+
+@dataclass
+class Batch:
+    obs: torch.Tensor
+    actions: torch.Tensor
+    success: torch.Tensor
+    margin: torch.Tensor
+    slip: torch.Tensor
+    weight: torch.Tensor
+    executable: torch.Tensor
+
+
+def make_batch(
+    fold: Fold, idx: npt.NDArray[np.int64], views: int, state_input: bool, device: torch.device
+) -> Batch:
+    def t(a: npt.NDArray[Any]) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a[idx])).to(device)
+
+    return Batch(
+        obs=fold.observations(idx, views, state_input).to(device),
+        actions=t(fold.actions),
+        success=t(fold.success),
+        margin=t(fold.margin),
+        slip=t(fold.slip),
+        weight=t(fold.weight),
+        executable=t(fold.executable),
+    )
+
+
+def input_normalisation(
+    fold: Fold, state_input: bool, max_scenes: int = 512
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-channel (images) or per-feature (vectors) mean/std over (up to) the first scenes."""
+    idx = np.arange(min(fold.n_scenes, max_scenes))
+    x = fold.observations(idx, 0, state_input)
+    if x.dim() == 5:
+        flat = x.permute(2, 0, 1, 3, 4).reshape(x.shape[2], -1)
+    else:
+        flat = x.reshape(-1, x.shape[-1]).T
+    return flat.mean(dim=1), flat.std(dim=1)
+
+
+def action_normalisation(fold: Fold) -> tuple[torch.Tensor, torch.Tensor]:
+    a = fold.actions[fold.executable]
+    if a.shape[0] < 2:
+        a = fold.actions.reshape(-1, 7)
+    mean = torch.from_numpy(a.mean(axis=0)).float()
+    std = torch.from_numpy(a.std(axis=0)).float().clamp(min=1e-3)
+    return mean, std
+
+
+def build_model(config: FitConfig, view_shape: tuple[int, ...], init_weights: Path | None) -> OutcomeModel:
+    torch.manual_seed(config.train.seed)
+    encoder = build_encoder(config.model, view_shape, init_weights)
+    head = OutcomeHead(config.model.head_config())
+    return OutcomeModel(encoder, head, constant_z=config.train.constant_z)
+
+
+def _autocast(config: FitConfig, device: torch.device) -> torch.autocast:
+    enabled = config.train.autocast == "bf16"
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
+
+
+@torch.no_grad()
+def predict(
+    model: OutcomeModel,
+    fold: Fold,
+    config: FitConfig,
+    k: int,
+    seed: int,
+    batch_size: int = 256,
+    device: torch.device | None = None,
+) -> dict[str, Any]:
+    """Torch-side validation: mixture s (S, N_a), mu, logvar, and weighted D_j, R over the fold."""
+    device = device or torch.device("cpu")
+    model.eval()
+    state_input = config.model.encoder == "state_mlp"
+    deterministic = config.train.deterministic or config.train.constant_z
+    gen = torch.Generator().manual_seed(_seed_for(seed, PURPOSE_VAL))
+    s_all, mu_all, lv_all = [], [], []
+    d_sum = torch.zeros(3, dtype=torch.float64)
+    w_sum = 0.0
+    kl_sum = 0.0
+    weights = LossWeights(1.0, 1.0, 1.0, 1.0)
+    for start in range(0, fold.n_scenes, batch_size):
+        idx = np.arange(start, min(start + batch_size, fold.n_scenes))
+        b = make_batch(fold, idx, config.model.views, state_input, device)
+        eps = None
+        if not deterministic:
+            eps = torch.randn(len(idx), k, config.model.latent_dim, generator=gen).to(device)
+        with _autocast(config, device):
+            out, mu, logvar = model(b.obs, b.actions, eps)
+        out = out.float()
+        s_all.append(torch.sigmoid(out[..., 0]).mean(dim=1).cpu())
+        mu_all.append(mu.float().cpu())
+        lv_all.append(logvar.float().cpu())
+        w = torch.where(b.executable, b.weight, torch.zeros_like(b.weight))
+        tot = float(w.sum())
+        if tot > 0:
+            terms = outcome_loss(out, b.success, b.margin, b.slip, w / tot, None, None, weights, "marg")
+            d_sum += torch.stack([terms.d[n] for n in OUTCOMES]).double().cpu() * tot
+            w_sum += tot
+        if not deterministic:
+            kl = 0.5 * (torch.exp(logvar.float()) + mu.float() ** 2 - 1.0 - logvar.float()).sum(-1)
+            kl_sum += float(kl.sum())
+    model.train()
+    d = (d_sum / w_sum).tolist() if w_sum > 0 else [float("nan")] * 3
+    return {
+        "s": torch.cat(s_all).numpy(),
+        "mu": torch.cat(mu_all).numpy(),
+        "logvar": torch.cat(lv_all).numpy(),
+        "D": dict(zip(OUTCOMES, d, strict=True)),
+        "R": kl_sum / fold.n_scenes,
+    }
+
+
+def validation_metrics(
+    model: OutcomeModel, fold: Fold, config: FitConfig, device: torch.device
+) -> dict[str, Any]:
+    p = predict(model, fold, config, config.train.samples, config.train.val_samples_seed, device=device)
+    s = p["s"]
+    within, n_within = within_scene_auc(s, fold.success, fold.executable)
+    return {
+        "val_D_succ": p["D"]["succ"],
+        "val_D_margin": p["D"]["margin"],
+        "val_D_slip": p["D"]["slip"],
+        "val_R_nats": p["R"],
+        "val_pooled_auc": pooled_auc(s, fold.success, fold.executable),
+        "val_within_auc": within,
+        "val_within_scenes": n_within,
+        "val_action_response": action_response(s, fold.executable),
+        "val_mu_abs": float(np.abs(p["mu"]).mean()),
+        "val_sigma": float(np.exp(0.5 * p["logvar"]).mean()),
+    }
+
+
+def _filter_objects(fold: Fold, exclude: tuple[int, ...]) -> Fold:
+    if not exclude:
+        return fold
+    keep = np.flatnonzero(~np.isin(fold.object_id, np.asarray(exclude)))
+    return fold.select(keep)
+
+
+def _dist_info() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    return world, rank
+
+
+def _atomic_save(obj: object, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return str(o)
+
+
+def _finite_json(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+@dataclass
+class FitResult:
+    run: Path
+    history: list[dict[str, Any]]
+    model: OutcomeModel
+
+
+def fit(
+    data: Path,
+    config: FitConfig,
+    out: Path,
+    resume: bool = False,
+    threads: int | None = None,
+    init_weights: Path | None = None,
+    progress: bool = True,
+    dataset: Dataset | None = None,
+) -> FitResult:
+    """Trains encoder and head by Algorithm 1; see the module docstring."""
+    if threads is not None:
+        torch.set_num_threads(threads)
+    world, rank = _dist_info()
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    device = torch.device(
+        f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}" if torch.cuda.is_available() else "cpu"
+    )
+    tc = config.train
+    if init_weights is None and tc.init_weights:
+        init_weights = Path(tc.init_weights)
+    ds = dataset if dataset is not None else load_dataset(data, ("train", "val"))
+    train = _filter_objects(ds.folds["train"], tc.exclude_objects)
+    val = _filter_objects(ds.folds["val"], tc.exclude_objects)
+    if tc.max_train_scenes:
+        train = train.select(np.arange(min(tc.max_train_scenes, train.n_scenes)))
+    if train.n_scenes == 0 or val.n_scenes == 0:
+        raise ValueError(
+            f"{data}: no training or validation scene left after exclude_objects={tc.exclude_objects}"
+        )
+    state_input = config.model.encoder == "state_mlp"
+    if not state_input and config.model.encoder in ("resnet18", "small_cnn") and not train.is_image:
+        raise ValueError(f"{data}: encoder {config.model.encoder!r} needs image folds (rgb/depth)")
+    if config.model.encoder == "mlp" and train.is_image:
+        raise ValueError(f"{data}: encoder 'mlp' needs vector observations ('obs')")
+    view_shape = (14,) if state_input else train.view_shape()
+
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / CHECKPOINT
+    model = build_model(config, view_shape, init_weights)
+    model.to(device)
+    history: list[dict[str, Any]] = []
+    start_epoch = 1
+    optim = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    if resume:
+        if not ckpt_path.is_file():
+            raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
+        ckpt = torch.load(ckpt_path, map_location=device, weights_only=False)
+        model.encoder.load_state_dict(ckpt["encoder_state"])
+        model.head.load_state_dict(ckpt["head_state"])
+        optim.load_state_dict(ckpt["optimizer"])
+        for group in optim.param_groups:  # a resumed run may lower lr or extend epochs
+            group["lr"] = tc.lr
+            group["weight_decay"] = tc.weight_decay
+        start_epoch = int(ckpt["epoch"]) + 1
+        history = list(ckpt["history"])
+    else:
+        mean, std = input_normalisation(train, state_input)
+        model.encoder.set_input_normalisation(mean, std)
+        amean, astd = action_normalisation(train)
+        model.head.set_action_normalisation(amean, astd)
+        model.to(device)
+
+    run_info = {
+        "config": config.to_dict(),
+        "config_hash": config.hash(),
+        "seed": tc.seed,
+        "git_commit": git_commit(),
+        "dataset": str(data),
+        "dataset_manifest_hash": ds.manifest_hash,
+        "world_size": world,
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "n_train_scenes": train.n_scenes,
+        "n_val_scenes": val.n_scenes,
+        "view_shape": list(view_shape),
+        "resumed_at_epoch": start_epoch if resume else None,
+        "n_parameters": {
+            "encoder": sum(p.numel() for p in model.encoder.parameters()),
+            "head": model.head.n_parameters(),
+        },
+    }
+    if rank == 0:
+        name = RUN_CONFIG if not resume else f"config.resume-{start_epoch}.json"
+        (out / name).write_text(json.dumps(run_info, indent=2, default=_json_default) + "\n")
+
+    net: nn.Module = model
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(model)
+    weights_base = LossWeights(tc.beta_succ, tc.beta_margin, tc.beta_slip, 1.0)
+    d = config.model.latent_dim
+    n_batches = max(1, math.ceil(train.n_scenes / tc.batch_size))
+
+    bar = None
+    if progress and rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=(tc.epochs - start_epoch + 1) * n_batches, desc="fit", unit="batch", file=sys.stderr)
+    try:
+        for epoch in range(start_epoch, tc.epochs + 1):
+            t0 = time.perf_counter()
+            w_r = rate_weight(epoch, tc.rate_anneal_epochs)
+            warm = is_warmup(epoch, tc.warmup_epochs)
+            point = tc.deterministic or tc.constant_z
+            lw = LossWeights(weights_base.beta_succ, weights_base.beta_margin, weights_base.beta_slip, w_r)
+            perm_gen = torch.Generator().manual_seed(_seed_for(tc.seed, PURPOSE_SHUFFLE, epoch))
+            perm = torch.randperm(train.n_scenes, generator=perm_gen).numpy()
+            sums = {"loss": 0.0, "D_succ": 0.0, "D_margin": 0.0, "D_slip": 0.0, "R": 0.0}
+            n_steps = 0
+            for step in range(n_batches):
+                gidx = perm[step * tc.batch_size : (step + 1) * tc.batch_size]
+                bounds = np.linspace(0, len(gidx), world + 1).astype(int)
+                idx = gidx[bounds[rank] : bounds[rank + 1]]
+                b = make_batch(train, idx, config.model.views, state_input, device)
+                eps = None
+                if not (point or warm):
+                    eps_gen = torch.Generator().manual_seed(_seed_for(tc.seed, PURPOSE_EPS, epoch, step))
+                    eps_all = torch.randn(len(gidx), tc.samples, d, generator=eps_gen)
+                    eps = eps_all[bounds[rank] : bounds[rank + 1]].to(device)
+                w_local = torch.where(b.executable, b.weight, torch.zeros_like(b.weight)).float()
+                totals = torch.tensor(
+                    [float(w_local.sum()), float(len(idx))], dtype=torch.float64, device=device
+                )
+                if world > 1:
+                    dist.all_reduce(totals)
+                if not totals[0] > 0:
+                    continue
+                w = w_local / totals[0].float()
+                with _autocast(config, device):
+                    out_t, mu, logvar = net(b.obs, b.actions, eps)
+                terms = outcome_loss(
+                    out_t,
+                    b.success,
+                    b.margin,
+                    b.slip,
+                    w,
+                    None if point else mu,
+                    None if point else logvar,
+                    lw,
+                    tc.estimator,
+                    batch_total=int(totals[1]),
+                    world_size=world,
+                )
+                parts = torch.stack(
+                    [terms.total.detach(), *(terms.d[n].detach() for n in OUTCOMES), terms.rate.detach()]
+                ).double()
+                parts = parts / world
+                if world > 1:
+                    dist.all_reduce(parts)
+                if not bool(torch.isfinite(parts).all()):
+                    good = "none yet" if not ckpt_path.is_file() else f"{ckpt_path} (epoch {epoch - 1})"
+                    names = ("loss", "D_succ", "D_margin", "D_slip", "R")
+                    vals = ", ".join(f"{n}={float(v):.4g}" for n, v in zip(names, parts, strict=True))
+                    raise TrainingDiverged(
+                        f"non-finite loss at epoch {epoch}, step {step + 1} ({vals}); training stopped, "
+                        f"last good checkpoint kept: {good}. Lower train.lr or check the data."
+                    )
+                optim.zero_grad(set_to_none=True)
+                terms.total.backward()  # type: ignore[no-untyped-call]
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+                optim.step()
+                for key, v in zip(sums, parts.tolist(), strict=True):
+                    sums[key] += v
+                n_steps += 1
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(epoch=epoch, loss=f"{float(parts[0]):.3f}")
+            train_time = time.perf_counter() - t0
+            if rank == 0:
+                record: dict[str, Any] = {
+                    "epoch": epoch,
+                    "rate_weight": w_r,
+                    "warmup": warm,
+                    "steps": n_steps,
+                    **{f"train_{k}": v / max(n_steps, 1) for k, v in sums.items()},
+                    "train_seconds": train_time,
+                    "samples_per_second": train.n_scenes / train_time if train_time > 0 else None,
+                }
+                record.update(validation_metrics(model, val, config, device))
+                record = _finite_json(record)
+                history.append(record)
+                with (out / METRICS).open("a") as f:
+                    f.write(json.dumps(record, default=_json_default) + "\n")
+                _atomic_save(
+                    {
+                        "epoch": epoch,
+                        "fit_config": config.to_dict(),
+                        "config_hash": config.hash(),
+                        "view_shape": list(view_shape),
+                        "encoder_state": model.encoder.state_dict(),
+                        "head_state": model.head.state_dict(),
+                        "head_config": model.head.config.to_dict(),
+                        "optimizer": optim.state_dict(),
+                        "history": history,
+                        "dataset_manifest_hash": ds.manifest_hash,
+                    },
+                    ckpt_path,
+                )
+            if world > 1:
+                dist.barrier()
+    finally:
+        if bar is not None:
+            bar.close()
+    return FitResult(run=out, history=history, model=model)
+
+
+def load_run(run: Path) -> tuple[OutcomeModel, FitConfig, dict[str, Any]]:
+    """Model, config and checkpoint dict of a run folder (or a checkpoint file)."""
+    from obtrain.config import fit_config_from_dict
+
+    path = run / CHECKPOINT if run.is_dir() else run
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    config = fit_config_from_dict(ckpt["fit_config"], str(path))
+    hc = ckpt["head_config"]
+    head_cfg = HeadConfig(
+        latent_dim=hc["latent_dim"],
+        hidden=hc["hidden"],
+        action_layers=tuple(hc["action_layers"]),
+        trunk_layers=tuple(hc["trunk_layers"]),
+    )
+    encoder = build_encoder(config.model, tuple(ckpt["view_shape"]))
+    encoder.load_state_dict(ckpt["encoder_state"])
+    head = OutcomeHead(head_cfg)
+    head.load_state_dict(ckpt["head_state"])
+    model = OutcomeModel(encoder, head, constant_z=config.train.constant_z)
+    model.eval()
+    return model, config, ckpt
