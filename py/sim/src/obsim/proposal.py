@@ -71,9 +71,9 @@ def action_from_params(u: FloatArray) -> FloatArray:
     u = np.asarray(u, dtype=np.float64)
     flat = u.reshape(-1, 6)
     rot = (
-        Rotation.from_euler("z", flat[:, 3])
+        Rotation.from_euler("z", flat[:, 3:4])
         * Rotation.from_rotvec(np.tile([math.pi, 0.0, 0.0], (len(flat), 1)))
-        * Rotation.from_euler("x", flat[:, 4])
+        * Rotation.from_euler("x", flat[:, 4:5])
     )
     out = np.concatenate([flat[:, :3], rot.as_rotvec(), flat[:, 5:6]], axis=1)
     return np.asarray(out.reshape(*u.shape[:-1], 7), dtype=np.float64)
@@ -94,7 +94,7 @@ def focus_modes(
     """Modes from the fitted box: yaw and half-extent of its two most horizontal axes.
 
     The height mean is the box centre's, raised where needed so that the palm
-    (``jaw_depth_m`` behind the pads) clears the box top by 20 % of the jaw depth.
+    (``jaw_depth_m`` behind the pads) clears the box top by 40 % of the jaw depth.
     """
     rot = np.asarray(box_rotation, dtype=np.float64)
     e = np.asarray(half_extents, dtype=np.float64)
@@ -103,7 +103,7 @@ def focus_modes(
     yaws = np.array([math.atan2(rot[1, k], rot[0, k]) for k in order])
     top = float(box_centre[2] + np.abs(rot[2, :]) @ e)
     centre = np.array(box_centre, dtype=np.float64)
-    centre[2] = max(centre[2], top - 0.8 * jaw_depth_m)
+    centre[2] = max(centre[2], top - 0.6 * jaw_depth_m)
     return FocusModes(centre, yaws, e[order])
 
 

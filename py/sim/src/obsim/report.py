@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from obsim.config import FOLD_NAMES
 from obsim.dataset import load_fold, load_manifest
 
 
@@ -135,7 +136,7 @@ def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
     print("\nanalytic tier vs simulator (executable grasps)", file=stream)
     for k, v in table.items():
         print(f"  {k:<30}{_fmt(v)}", file=stream)
-    first = next(f for f, info in manifest["folds"].items() if info["scenes"] > 0)
+    first = next(f for f in FOLD_NAMES if manifest["folds"].get(f, {}).get("scenes", 0) > 0)
     views = load_fold(d, first, ("rgb", "depth"))
     sheet = d / "report" / "contact_sheet.png"
     contact_sheet(views["rgb"], views["depth"], sheet)

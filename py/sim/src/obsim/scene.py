@@ -113,7 +113,8 @@ def build_mjcf(spec: ObjectSpec, cfg: SimConfig, grip: GripperGeometry) -> tuple
     for k, g in enumerate(spec.collision):
         common = (
             f'name="object_col_{k}" pos="{_arr(g.pos)}" quat="{_arr(g.quat)}" group="0" priority="1"'
-            ' condim="4" friction="0.8 0.005 0.0001" rgba="0.8 0.3 0.3 1"'
+            ' condim="4" friction="0.8 0.005 0.0001"'
+            ' rgba="0.8 0.3 0.3 1"'
         )
         if g.kind == "box":
             geoms.append(f'<geom type="box" size="{_arr(g.size)}" {common}/>')
