@@ -2,7 +2,8 @@
 
 Reads ``OB_LIBERO_DIR`` (default ``../shared/assets/libero-hope``); a missing
 folder fails. Settled: the object rests on the table (lowest hull point within
-10 mm of z = 0: MuJoCo's default soft contacts let heavy draws sink a few mm). Non-empty depth: in every view at least 20 pixels are nearer
+10 mm of z = 0: MuJoCo's default soft contacts let heavy draws sink a few mm).
+Non-empty depth: in every view at least 20 pixels are nearer
 than the bare table at that pixel by more than 5 mm (the object is seen).
 """
 
