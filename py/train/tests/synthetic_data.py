@@ -14,7 +14,7 @@ c = u . a[:3] / sqrt(3):
 - success ~ Bern(sigmoid(2 c - 0.5 a[6]^2 + 0.5));
 - margin = 0.5 tanh(c) + 0.05 noise;
 - slip = 0 when P = sigmoid(1 + c) says so, else log-normal(-3 + 0.3 c, 0.5^2);
-- executable = ||a[:3]|| < 3.5 (about 99% of draws).
+- executable = ||a[:3]|| < 4.5 (about 99.8% of draws).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def fold_arrays(n: int, n_cand: int, views: int, seed: int, fold: str) -> dict[s
         "success": success.astype(np.uint8),
         "slip": slip.astype(np.float32),
         "margin": margin.astype(np.float32),
-        "executable": np.linalg.norm(a[..., :3], axis=-1) < 3.5,
+        "executable": np.linalg.norm(a[..., :3], axis=-1) < 4.5,
         "weight": np.exp(log_w).astype(np.float32),
     }
 
