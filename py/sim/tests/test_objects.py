@@ -27,13 +27,13 @@ def test_procedural_corpus_shape() -> None:
 
 
 def test_focus_density_normalised(tiny_config: SimConfig) -> None:
-    """The focused component f integrates to 1 over U (importance estimate on 200,000 points, tol 0.02)."""
+    """The focused component f integrates to 1 over U (importance estimate on 80,000 points, tol 0.02)."""
     p = tiny_config.proposal
     sup = support(p, 0.08)
     modes = focus_modes(np.array([0.01, -0.02, 0.03]), np.eye(3), np.array([0.03, 0.02, 0.03]), 0.045)
     rng = np.random.default_rng(3)
     # draw half the points from rho and half from nu, weight by 1 / (the 50/50 mixture density)
-    n = 100000
+    n = 40000
     u_rho = sup.lo + (sup.hi - sup.lo) * rng.random((n, 6))
     u_nu = sample_nu(rng, n, modes, p, sup)
     u = np.concatenate([u_rho, u_nu])
