@@ -264,11 +264,11 @@ impl NodeConfig {
         if !(s.max_opening_m.is_finite() && s.max_opening_m > 0.0) {
             return bad("action_space.max_opening_m", format!("{} must be positive", s.max_opening_m));
         }
-        if (0..3).any(|i| !(s.workspace_min_m[i] < s.workspace_max_m[i])) {
+        if (0..3).any(|i| s.workspace_min_m[i].partial_cmp(&s.workspace_max_m[i]) != Some(std::cmp::Ordering::Less)) {
             return bad("action_space.workspace_min_m", "each coordinate must be below workspace_max_m".into());
         }
         let r = &self.rho;
-        if (0..3).any(|i| !(r.translation_min_m[i] <= r.translation_max_m[i])) {
+        if (0..3).any(|i| r.translation_min_m[i].partial_cmp(&r.translation_max_m[i]).is_none_or(|o| o.is_gt())) {
             return bad("rho.translation_min_m", "each coordinate must be <= translation_max_m".into());
         }
         if (0..3)

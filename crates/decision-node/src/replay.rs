@@ -172,7 +172,7 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
 
     // Inputs and expected outputs, in file order.
     enum Input {
-        Latent(LatentMsg),
+        Latent(Box<LatentMsg>),
         Feedback(crate::msg::FeedbackMsg),
     }
     let mut inputs = Vec::new();
@@ -182,7 +182,7 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
             TOPIC_LATENT => {
                 let r: LatentRecord =
                     serde_json::from_value(m.json.clone()).map_err(|e| record_err(log, m, e.to_string()))?;
-                inputs.push(Input::Latent(r.to_msg()));
+                inputs.push(Input::Latent(Box::new(r.to_msg())));
             }
             TOPIC_FEEDBACK => {
                 let r: FeedbackRecord =
@@ -197,7 +197,7 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
 
     // Stage 1 for every latent, in parallel; stage 2 in order.
     let latents: Vec<LatentMsg> =
-        inputs.iter().filter_map(|i| if let Input::Latent(m) = i { Some(*m) } else { None }).collect();
+        inputs.iter().filter_map(|i| if let Input::Latent(m) = i { Some(**m) } else { None }).collect();
     let mut wss = vec![Workspace::default()];
     let mut scored = Vec::with_capacity(latents.len());
     for window in latents.chunks(4096) {
