@@ -6,7 +6,8 @@ epsilon, gravity call and slip, per grasp), ``python_us_per_grasp`` (the
 reference: scipy's qhull convex hull of the same wrenches in 6-D and its exact
 inradius, per grasp, wrench sets taken from the bindings beforehand), their
 ``ratio``, and the relative-error quantiles of epsilon against the exact
-inradius. Usage: ``python bench/wrench_vs_python.py [--grasps N] [--seed S]``.
+inradius. Times are process CPU time (time.process_time), which a loaded
+machine distorts less than wall time. Usage: ``python bench/wrench_vs_python.py [--grasps N] [--seed S]``.
 """
 
 from __future__ import annotations
@@ -73,9 +74,7 @@ def random_grasps(n: int, seed: int) -> tuple[FArr, FArr]:
     mu = np.exp(rng.uniform(np.log(0.2), 0.0, size=n))
     m = np.exp(rng.uniform(np.log(0.05), 0.0, size=n))
     c = rng.uniform(-0.3, 0.3, size=(n, 3)) * e
-    states = np.concatenate(
-        [t_box, r_box, np.log(e), np.log(mu)[:, None], np.log(m)[:, None], c], axis=1
-    )
+    states = np.concatenate([t_box, r_box, np.log(e), np.log(mu)[:, None], np.log(m)[:, None], c], axis=1)
     k = rng.integers(0, 3, size=n)
     perm = np.stack([k, (k + 1) % 3, (k + 2) % 3], axis=1)
     base = np.zeros((n, 3, 3))  # box-frame columns: closing, pad width, approach
@@ -118,14 +117,14 @@ def main() -> None:
     states, actions = random_grasps(args.grasps, args.seed)
     wrench.evaluate(states[:10], actions[:10], g)  # warm-up (direction set)
     reps = 5
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(reps):
         out = wrench.evaluate(states, actions, g)
-    rust_us = (time.perf_counter() - t0) / (reps * args.grasps) * 1e6
+    rust_us = (time.process_time() - t0) / (reps * args.grasps) * 1e6
     sets = [wrench.wrenches(s, a, g) for s, a in zip(states, actions, strict=True)]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     exact = np.array([exact_inradius(w) if code == 0 else np.nan for w, code in sets])
-    py_us = (time.perf_counter() - t0) / args.grasps * 1e6
+    py_us = (time.process_time() - t0) / args.grasps * 1e6
     eps = out["margin"]
     ok = np.isfinite(eps) & (exact > 0)
     rel = (eps[ok] - exact[ok]) / exact[ok]

@@ -15,26 +15,70 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use wrench::ident::{ANALYTIC_OUTPUTS_PER_PROBE, DEFAULT_RANK_TOLERANCE, DEFAULT_RELATIVE_STEP};
 use wrench::{
-    AnalyticProbeMap as RsProbe, Error, GraspAction, GraspContacts, GraspEvaluation,
-    GripperConfig, Jacobian, JacobianOptions, ObbMethod, ObjectState, ProbeMap, ACTION_DIM,
-    STATE_DIM,
+    ACTION_DIM, AnalyticProbeMap as RsProbe, Error, GraspAction, GraspContacts, GraspEvaluation, GripperConfig,
+    Jacobian, JacobianOptions, ObbMethod, ObjectState, ProbeMap, STATE_DIM,
 };
 
 create_exception!(outcome_bottleneck.wrench, WrenchError, PyValueError, "Base class of every wrench error.");
-create_exception!(outcome_bottleneck.wrench, NonFiniteStateError, WrenchError, "A state coordinate is NaN or infinite.");
-create_exception!(outcome_bottleneck.wrench, NonFiniteActionError, WrenchError, "An action coordinate is NaN or infinite.");
-create_exception!(outcome_bottleneck.wrench, NonPositiveExtentError, WrenchError, "A box half-extent is not positive and finite.");
-create_exception!(outcome_bottleneck.wrench, NonPositiveFrictionError, WrenchError, "The friction coefficient is not positive and finite.");
+create_exception!(
+    outcome_bottleneck.wrench,
+    NonFiniteStateError,
+    WrenchError,
+    "A state coordinate is NaN or infinite."
+);
+create_exception!(
+    outcome_bottleneck.wrench,
+    NonFiniteActionError,
+    WrenchError,
+    "An action coordinate is NaN or infinite."
+);
+create_exception!(
+    outcome_bottleneck.wrench,
+    NonPositiveExtentError,
+    WrenchError,
+    "A box half-extent is not positive and finite."
+);
+create_exception!(
+    outcome_bottleneck.wrench,
+    NonPositiveFrictionError,
+    WrenchError,
+    "The friction coefficient is not positive and finite."
+);
 create_exception!(outcome_bottleneck.wrench, NonPositiveMassError, WrenchError, "The mass is not positive and finite.");
 create_exception!(outcome_bottleneck.wrench, NegativeWidthError, WrenchError, "The gripper opening is negative.");
-create_exception!(outcome_bottleneck.wrench, WidthAboveMaximumError, WrenchError, "The gripper opening exceeds the maximum opening.");
+create_exception!(
+    outcome_bottleneck.wrench,
+    WidthAboveMaximumError,
+    WrenchError,
+    "The gripper opening exceeds the maximum opening."
+);
 create_exception!(outcome_bottleneck.wrench, EmptyPointSetError, WrenchError, "A bounding box was asked of no points.");
-create_exception!(outcome_bottleneck.wrench, NonFinitePointError, WrenchError, "A point of the point set is NaN or infinite.");
+create_exception!(
+    outcome_bottleneck.wrench,
+    NonFinitePointError,
+    WrenchError,
+    "A point of the point set is NaN or infinite."
+);
 create_exception!(outcome_bottleneck.wrench, ShapeMismatchError, WrenchError, "Array lengths or shapes do not agree.");
 create_exception!(outcome_bottleneck.wrench, ConfigReadError, WrenchError, "The gripper config file cannot be read.");
-create_exception!(outcome_bottleneck.wrench, InvalidConfigError, WrenchError, "A gripper config field is missing, mistyped or out of range.");
-create_exception!(outcome_bottleneck.wrench, InvalidOptionError, WrenchError, "A step or tolerance is not positive and finite.");
-create_exception!(outcome_bottleneck.wrench, NonFiniteProbeOutputError, WrenchError, "A probe map returned a NaN or infinite value.");
+create_exception!(
+    outcome_bottleneck.wrench,
+    InvalidConfigError,
+    WrenchError,
+    "A gripper config field is missing, mistyped or out of range."
+);
+create_exception!(
+    outcome_bottleneck.wrench,
+    InvalidOptionError,
+    WrenchError,
+    "A step or tolerance is not positive and finite."
+);
+create_exception!(
+    outcome_bottleneck.wrench,
+    NonFiniteProbeOutputError,
+    WrenchError,
+    "A probe map returned a NaN or infinite value."
+);
 create_exception!(outcome_bottleneck.wrench, ProbeMapFailedError, WrenchError, "A probe map failed.");
 
 /// Maps each `wrench::Error` variant to its exception class.
@@ -128,14 +172,14 @@ impl Gripper {
     fn with_patch(&self, patch_rows: Option<usize>, patch_cols: Option<usize>) -> PyResult<Self> {
         let mut g = self.inner.clone();
         for (v, field) in [(patch_rows, "contact.patch_rows"), (patch_cols, "contact.patch_cols")] {
-            if let Some(n) = v {
-                if n == 0 || n > wrench::gripper::MAX_PATCH_SIDE {
-                    return Err(to_py(Error::InvalidConfig {
-                        file: "<with_patch>".into(),
-                        field: field.into(),
-                        reason: format!("expected 1..={}, got {n}", wrench::gripper::MAX_PATCH_SIDE),
-                    }));
-                }
+            if let Some(n) = v
+                && (n == 0 || n > wrench::gripper::MAX_PATCH_SIDE)
+            {
+                return Err(to_py(Error::InvalidConfig {
+                    file: "<with_patch>".into(),
+                    field: field.into(),
+                    reason: format!("expected 1..={}, got {n}", wrench::gripper::MAX_PATCH_SIDE),
+                }));
             }
         }
         g.patch_rows = patch_rows.unwrap_or(g.patch_rows);
@@ -168,10 +212,7 @@ fn fit_obb<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, method: &str) -> Py
     let m = obb.rotation_matrix();
     let d = PyDict::new(py);
     d.set_item("center", Array1::from(obb.center_m().to_vec()).into_pyarray(py))?;
-    d.set_item(
-        "rotation",
-        Array2::from_shape_fn((3, 3), |(i, j)| m[i][j]).into_pyarray(py),
-    )?;
+    d.set_item("rotation", Array2::from_shape_fn((3, 3), |(i, j)| m[i][j]).into_pyarray(py))?;
     d.set_item("axis_angle", Array1::from(obb.axis_angle().to_vec()).into_pyarray(py))?;
     d.set_item("half_extents", Array1::from(obb.half_extents_m.to_vec()).into_pyarray(py))?;
     d.set_item("volume", obb.volume())?;
@@ -220,9 +261,7 @@ fn evaluate<'py>(
         _ => return Err(shape_err("actions must be (S, A, 7) or (S, 7) with S = len(states)", &as_)),
     };
     let g = &gripper.inner;
-    let out = py
-        .detach(|| wrench::evaluate_batch(&sv, &av, per, g))
-        .map_err(to_py)?;
+    let out = py.detach(|| wrench::evaluate_batch(&sv, &av, per, g)).map_err(to_py)?;
     let mut margin = Array2::<f64>::from_elem((s, per), f64::NAN);
     let mut logit = margin.clone();
     let mut slip = margin.clone();
@@ -279,9 +318,7 @@ fn contacts<'py>(
         GraspContacts::Miss(m) => (m.code(), Vec::new()),
     };
     let k = cs.len();
-    let arr = |f: &dyn Fn(&wrench::Contact) -> [f64; 3]| {
-        Array2::from_shape_fn((k, 3), |(i, j)| f(&cs[i])[j])
-    };
+    let arr = |f: &dyn Fn(&wrench::Contact) -> [f64; 3]| Array2::from_shape_fn((k, 3), |(i, j)| f(&cs[i])[j]);
     let d = PyDict::new(py);
     d.set_item("miss", code)?;
     d.set_item("points", arr(&|c| c.point_world).into_pyarray(py))?;
@@ -289,10 +326,7 @@ fn contacts<'py>(
     d.set_item("tangents_u", arr(&|c| c.tangent_u_world).into_pyarray(py))?;
     d.set_item("tangents_v", arr(&|c| c.tangent_v_world).into_pyarray(py))?;
     d.set_item("weights", Array1::from_iter(cs.iter().map(|c| c.weight)).into_pyarray(py))?;
-    d.set_item(
-        "jaw",
-        Array1::from_iter(cs.iter().map(|c| u8::from(c.jaw == wrench::Jaw::Positive))).into_pyarray(py),
-    )?;
+    d.set_item("jaw", Array1::from_iter(cs.iter().map(|c| u8::from(c.jaw == wrench::Jaw::Positive))).into_pyarray(py))?;
     Ok(d)
 }
 
@@ -328,7 +362,8 @@ fn epsilon_of_wrenches<'py>(py: Python<'py>, wrenches: &Bound<'py, PyAny>) -> Py
     match shape.as_slice() {
         [_, 6] => Ok(wrench::quality::epsilon_of_wrenches(&rows).into_pyobject(py)?.into_any().unbind()),
         [b, m, 6] => {
-            let out = Array1::from_iter((0..*b).map(|i| wrench::quality::epsilon_of_wrenches(&rows[i * m..(i + 1) * m])));
+            let out =
+                Array1::from_iter((0..*b).map(|i| wrench::quality::epsilon_of_wrenches(&rows[i * m..(i + 1) * m])));
             Ok(out.into_pyarray(py).into_any().unbind())
         }
         _ => Err(shape_err("wrenches must be (M, 6) or (B, M, 6)", &shape)),
@@ -504,9 +539,7 @@ fn identifiability<'py>(
         return Err(shape_err("x must be 1-D", &shape));
     }
     let opts = JacobianOptions { relative_step };
-    let (j, rk) = with_probe(probe_map, xv.len(), |p| {
-        wrench::identifiability(p, &xv, &opts, relative_tolerance)
-    })?;
+    let (j, rk) = with_probe(probe_map, xv.len(), |p| wrench::identifiability(p, &xv, &opts, relative_tolerance))?;
     let d = rank_dict(py, &rk, xv.len())?;
     d.set_item("jacobian", jacobian_array(py, &j))?;
     Ok(d)
@@ -529,10 +562,10 @@ fn principal_angles<'py>(
         Ok((0..k).map(|j| (0..n).map(|i| v[i * k + j]).collect()).collect())
     };
     let (ca, cb) = (cols(a, "a")?, cols(b, "b")?);
-    if let (Some(x), Some(y)) = (ca.first(), cb.first()) {
-        if x.len() != y.len() {
-            return Err(to_py(Error::ShapeMismatch { what: "rows of a and b", expected: x.len(), found: y.len() }));
-        }
+    if let (Some(x), Some(y)) = (ca.first(), cb.first())
+        && x.len() != y.len()
+    {
+        return Err(to_py(Error::ShapeMismatch { what: "rows of a and b", expected: x.len(), found: y.len() }));
     }
     let ang = wrench::principal_angles(&ca, &cb).map_err(to_py)?;
     Ok(Array1::from(ang).into_pyarray(py))
@@ -562,10 +595,21 @@ pub fn register(parent: &Bound<'_, PyModule>) -> PyResult<()> {
         ($($t:ident),*) => { $( m.add(stringify!($t), py.get_type::<$t>())?; )* };
     }
     exc!(
-        NonFiniteStateError, NonFiniteActionError, NonPositiveExtentError, NonPositiveFrictionError,
-        NonPositiveMassError, NegativeWidthError, WidthAboveMaximumError, EmptyPointSetError,
-        NonFinitePointError, ShapeMismatchError, ConfigReadError, InvalidConfigError,
-        InvalidOptionError, NonFiniteProbeOutputError, ProbeMapFailedError
+        NonFiniteStateError,
+        NonFiniteActionError,
+        NonPositiveExtentError,
+        NonPositiveFrictionError,
+        NonPositiveMassError,
+        NegativeWidthError,
+        WidthAboveMaximumError,
+        EmptyPointSetError,
+        NonFinitePointError,
+        ShapeMismatchError,
+        ConfigReadError,
+        InvalidConfigError,
+        InvalidOptionError,
+        NonFiniteProbeOutputError,
+        ProbeMapFailedError
     );
     parent.add_submodule(&m)?;
     Ok(())

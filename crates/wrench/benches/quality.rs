@@ -8,37 +8,14 @@ use wrench::{GripperConfig, evaluate_batch};
 
 fn batch() -> (Vec<f64>, Vec<f64>) {
     let e: [f64; 3] = [0.03, 0.02, 0.05];
-    let x = [
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        e[0].ln(),
-        e[1].ln(),
-        e[2].ln(),
-        0.5f64.ln(),
-        0.3f64.ln(),
-        0.0,
-        0.0,
-        0.0,
-    ];
+    let x = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, e[0].ln(), e[1].ln(), e[2].ln(), 0.5f64.ln(), 0.3f64.ln(), 0.0, 0.0, 0.0];
     let mut actions = Vec::new();
     // Deterministic low-discrepancy offsets and tilts.
     for i in 0..256 {
         let u = (i as f64 * 0.618_033_988_75).fract() - 0.5;
         let v = (i as f64 * 0.754_877_666_25).fract() - 0.5;
         let w = (i as f64 * 0.569_840_290_99).fract() - 0.5;
-        actions.extend_from_slice(&[
-            0.0,
-            0.02 * u,
-            0.06 * v,
-            -std::f64::consts::FRAC_PI_2,
-            0.3 * w,
-            0.0,
-            0.075,
-        ]);
+        actions.extend_from_slice(&[0.0, 0.02 * u, 0.06 * v, -std::f64::consts::FRAC_PI_2, 0.3 * w, 0.0, 0.075]);
     }
     (x.to_vec(), actions)
 }

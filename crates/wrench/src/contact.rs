@@ -93,24 +93,14 @@ fn hull_vertices(points: &[[i64; 2]]) -> Vec<usize> {
     if idx.len() < 3 {
         return idx;
     }
-    let cross = |o: [i64; 2], a: [i64; 2], b: [i64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
+    let cross = |o: [i64; 2], a: [i64; 2], b: [i64; 2]| (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
     let mut hull: Vec<usize> = Vec::with_capacity(2 * idx.len());
     for pass in 0..2 {
         let start = hull.len();
-        let order: Vec<usize> = if pass == 0 {
-            idx.clone()
-        } else {
-            idx.iter().rev().copied().collect()
-        };
+        let order: Vec<usize> = if pass == 0 { idx.clone() } else { idx.iter().rev().copied().collect() };
         for k in order {
             while hull.len() >= start + 2
-                && cross(
-                    points[hull[hull.len() - 2]],
-                    points[hull[hull.len() - 1]],
-                    points[k],
-                ) <= 0
+                && cross(points[hull[hull.len() - 2]], points[hull[hull.len() - 1]], points[k]) <= 0
             {
                 hull.pop();
             }
@@ -127,11 +117,7 @@ fn hull_vertices(points: &[[i64; 2]]) -> Vec<usize> {
 
 /// Offsets of the patch grid along one pad axis.
 fn grid(n: usize, half: f64, k: usize) -> f64 {
-    if n <= 1 {
-        0.0
-    } else {
-        half * (2.0 * k as f64 / (n - 1) as f64 - 1.0)
-    }
+    if n <= 1 { 0.0 } else { half * (2.0 * k as f64 / (n - 1) as f64 - 1.0) }
 }
 
 /// Closes the jaws of `action` on the box of `state`.
@@ -153,10 +139,7 @@ pub fn grasp_contacts(
     gripper: &GripperConfig,
 ) -> Result<GraspContacts, Error> {
     if action.width_m > gripper.max_opening_m {
-        return Err(Error::WidthAboveMaximum {
-            width_m: action.width_m,
-            max_opening_m: gripper.max_opening_m,
-        });
+        return Err(Error::WidthAboveMaximum { width_m: action.width_m, max_opening_m: gripper.max_opening_m });
     }
     let e = state.half_extents_m;
     let cuboid = Cuboid::new(Vector::new(e[0], e[1], e[2]));
@@ -169,11 +152,8 @@ pub fn grasp_contacts(
         gripper.pad_half_width_m,
         0.5 * gripper.finger_thickness_m,
     ));
-    let gripper_from_palm = Pose::from_translation(Vector::new(
-        0.0,
-        0.0,
-        -gripper.jaw_depth_m - 0.5 * gripper.finger_thickness_m,
-    ));
+    let gripper_from_palm =
+        Pose::from_translation(Vector::new(0.0, 0.0, -gripper.jaw_depth_m - 0.5 * gripper.finger_thickness_m));
     let box_from_palm = state.world_from_box.inv_mul(&(g * gripper_from_palm));
     if intersection_test_cuboid_cuboid(&box_from_palm, &cuboid, &palm) {
         return Ok(GraspContacts::Miss(Miss::PalmCollision));
@@ -206,21 +186,14 @@ pub fn grasp_contacts(
                     if hit.time_of_impact <= 0.0 {
                         return Ok(GraspContacts::Miss(Miss::PadInsideObject { jaw }));
                     }
-                    hits.push((
-                        hit.time_of_impact,
-                        origin_world,
-                        hit.normal,
-                        [i as i64, j as i64],
-                    ));
+                    hits.push((hit.time_of_impact, origin_world, hit.normal, [i as i64, j as i64]));
                 }
             }
         }
         let Some(first) = hits.iter().map(|h| h.0).reduce(f64::min) else {
             return Ok(GraspContacts::Miss(Miss::NoContact { jaw }));
         };
-        let flat = hits.iter().all(|h| {
-            h.0 - first <= FLAT_TOLERANCE_M && h.2.dot(hits[0].2) >= 1.0 - FLAT_TOLERANCE_M
-        });
+        let flat = hits.iter().all(|h| h.0 - first <= FLAT_TOLERANCE_M && h.2.dot(hits[0].2) >= 1.0 - FLAT_TOLERANCE_M);
         let keep = if flat && hits.len() > 3 {
             let grid_points: Vec<[i64; 2]> = hits.iter().map(|h| h.3).collect();
             hull_vertices(&grid_points)

@@ -43,23 +43,19 @@ impl GripperConfig {
     /// Reads and validates a gripper config file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, Error> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| Error::ConfigRead {
-            file: path.to_path_buf(),
-            source,
-        })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| Error::ConfigRead { file: path.to_path_buf(), source })?;
         Self::parse(&text, path)
     }
 
     /// Parses and validates config text; `file` names it in errors.
     pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Self, Error> {
         let file = file.as_ref().to_path_buf();
-        let table: toml::Table =
-            text.parse()
-                .map_err(|e: toml::de::Error| Error::InvalidConfig {
-                    file: file.clone(),
-                    field: String::from("<document>"),
-                    reason: e.to_string(),
-                })?;
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| Error::InvalidConfig {
+            file: file.clone(),
+            field: String::from("<document>"),
+            reason: e.to_string(),
+        })?;
         let r = Reader { file, table };
         let cfg = Self {
             name: r.string("gripper", "name")?,
@@ -79,10 +75,7 @@ impl GripperConfig {
             return Err(r.invalid(
                 "gripper",
                 "jaw_depth_m",
-                format!(
-                    "must be at least pad_half_height_m ({}), got {}",
-                    cfg.pad_half_height_m, cfg.jaw_depth_m
-                ),
+                format!("must be at least pad_half_height_m ({}), got {}", cfg.pad_half_height_m, cfg.jaw_depth_m),
             ));
         }
         Ok(cfg)
@@ -102,11 +95,7 @@ struct Reader {
 
 impl Reader {
     fn invalid(&self, section: &str, key: &str, reason: String) -> Error {
-        Error::InvalidConfig {
-            file: self.file.clone(),
-            field: format!("{section}.{key}"),
-            reason,
-        }
+        Error::InvalidConfig { file: self.file.clone(), field: format!("{section}.{key}"), reason }
     }
 
     fn value(&self, section: &str, key: &str) -> Result<&toml::Value, Error> {
@@ -115,8 +104,7 @@ impl Reader {
             .get(section)
             .and_then(|v| v.as_table())
             .ok_or_else(|| self.invalid(section, key, format!("missing table [{section}]")))?;
-        sec.get(key)
-            .ok_or_else(|| self.invalid(section, key, String::from("missing")))
+        sec.get(key).ok_or_else(|| self.invalid(section, key, String::from("missing")))
     }
 
     fn string(&self, section: &str, key: &str) -> Result<String, Error> {
@@ -137,22 +125,16 @@ impl Reader {
         if v.is_finite() && v > 0.0 {
             Ok(v)
         } else {
-            Err(self.invalid(
-                section,
-                key,
-                format!("must be positive and finite, got {v}"),
-            ))
+            Err(self.invalid(section, key, format!("must be positive and finite, got {v}")))
         }
     }
 
     fn count(&self, section: &str, key: &str) -> Result<usize, Error> {
         match self.value(section, key)? {
             toml::Value::Integer(i) if (1..=MAX_PATCH_SIDE as i64).contains(i) => Ok(*i as usize),
-            other => Err(self.invalid(
-                section,
-                key,
-                format!("expected an integer in 1..={MAX_PATCH_SIDE}, got {other}"),
-            )),
+            other => {
+                Err(self.invalid(section, key, format!("expected an integer in 1..={MAX_PATCH_SIDE}, got {other}")))
+            }
         }
     }
 }

@@ -50,10 +50,7 @@ impl AnalyticProbeMap {
     pub fn new(gripper: GripperConfig, actions: Vec<GraspAction>) -> Result<Self, Error> {
         for a in &actions {
             if a.width_m > gripper.max_opening_m {
-                return Err(Error::WidthAboveMaximum {
-                    width_m: a.width_m,
-                    max_opening_m: gripper.max_opening_m,
-                });
+                return Err(Error::WidthAboveMaximum { width_m: a.width_m, max_opening_m: gripper.max_opening_m });
             }
         }
         Ok(Self { gripper, actions })
@@ -100,9 +97,7 @@ pub const DEFAULT_RELATIVE_STEP: f64 = 1e-6;
 
 impl Default for JacobianOptions {
     fn default() -> Self {
-        Self {
-            relative_step: DEFAULT_RELATIVE_STEP,
-        }
+        Self { relative_step: DEFAULT_RELATIVE_STEP }
     }
 }
 
@@ -126,40 +121,23 @@ impl Jacobian {
 
 fn check_finite(v: &[f64]) -> Result<(), Error> {
     match v.iter().position(|y| !y.is_finite()) {
-        Some(index) => Err(Error::NonFiniteProbeOutput {
-            index,
-            value: v[index],
-        }),
+        Some(index) => Err(Error::NonFiniteProbeOutput { index, value: v[index] }),
         None => Ok(()),
     }
 }
 
 /// `J_N(x)` by central differences (see [`JacobianOptions`]).
-pub fn jacobian<P: ProbeMap + ?Sized>(
-    map: &mut P,
-    x: &[f64],
-    options: &JacobianOptions,
-) -> Result<Jacobian, Error> {
+pub fn jacobian<P: ProbeMap + ?Sized>(map: &mut P, x: &[f64], options: &JacobianOptions) -> Result<Jacobian, Error> {
     let step = options.relative_step;
     if !(step.is_finite() && step > 0.0) {
-        return Err(Error::InvalidOption {
-            name: "relative_step",
-            value: step,
-        });
+        return Err(Error::InvalidOption { name: "relative_step", value: step });
     }
     let n = map.state_dim();
     if x.len() != n {
-        return Err(Error::ShapeMismatch {
-            what: "probe-map state length",
-            expected: n,
-            found: x.len(),
-        });
+        return Err(Error::ShapeMismatch { what: "probe-map state length", expected: n, found: x.len() });
     }
     if let Some(index) = x.iter().position(|v| !v.is_finite()) {
-        return Err(Error::NonFiniteState {
-            index,
-            value: x[index],
-        });
+        return Err(Error::NonFiniteState { index, value: x[index] });
     }
     let centre = map.evaluate(x)?;
     check_finite(&centre)?;
@@ -175,11 +153,7 @@ pub fn jacobian<P: ProbeMap + ?Sized>(
         xp[j] = x[j];
         for v in [&hi, &lo] {
             if v.len() != rows {
-                return Err(Error::ShapeMismatch {
-                    what: "probe-map output length",
-                    expected: rows,
-                    found: v.len(),
-                });
+                return Err(Error::ShapeMismatch { what: "probe-map output length", expected: rows, found: v.len() });
             }
             check_finite(v)?;
         }
@@ -189,11 +163,7 @@ pub fn jacobian<P: ProbeMap + ?Sized>(
             data[i * n + j] = (hi[i] - lo[i]) / spacing;
         }
     }
-    Ok(Jacobian {
-        rows,
-        cols: n,
-        data,
-    })
+    Ok(Jacobian { rows, cols: n, data })
 }
 
 /// Default relative singular-value tolerance: a singular value counts
@@ -219,23 +189,13 @@ pub struct RankKernel {
 /// basis of its kernel (nalgebra SVD). A zero matrix has rank 0.
 pub fn rank_and_kernel(j: &Jacobian, relative_tolerance: f64) -> Result<RankKernel, Error> {
     if !(relative_tolerance.is_finite() && relative_tolerance > 0.0) {
-        return Err(Error::InvalidOption {
-            name: "relative_tolerance",
-            value: relative_tolerance,
-        });
+        return Err(Error::InvalidOption { name: "relative_tolerance", value: relative_tolerance });
     }
     if j.data.len() != j.rows * j.cols {
-        return Err(Error::ShapeMismatch {
-            what: "jacobian entries",
-            expected: j.rows * j.cols,
-            found: j.data.len(),
-        });
+        return Err(Error::ShapeMismatch { what: "jacobian entries", expected: j.rows * j.cols, found: j.data.len() });
     }
     if let Some(index) = j.data.iter().position(|v| !v.is_finite()) {
-        return Err(Error::NonFiniteProbeOutput {
-            index,
-            value: j.data[index],
-        });
+        return Err(Error::NonFiniteProbeOutput { index, value: j.data[index] });
     }
     // Zero rows leave singular values and right singular vectors unchanged;
     // padding to at least `cols` rows makes V square, so the full kernel is
@@ -250,28 +210,13 @@ pub fn rank_and_kernel(j: &Jacobian, relative_tolerance: f64) -> Result<RankKern
     let svd = m.svd(false, true);
     let sv: Vec<f64> = svd.singular_values.iter().copied().collect();
     let Some(v_t) = svd.v_t else {
-        return Err(Error::ShapeMismatch {
-            what: "SVD right singular vectors",
-            expected: j.cols,
-            found: 0,
-        });
+        return Err(Error::ShapeMismatch { what: "SVD right singular vectors", expected: j.cols, found: 0 });
     };
     let sigma_max = sv.first().copied().unwrap_or(0.0);
     let threshold = relative_tolerance * sigma_max;
-    let rank = if sigma_max > 0.0 {
-        sv.iter().filter(|&&s| s > threshold).count()
-    } else {
-        0
-    };
-    let kernel = (rank..j.cols)
-        .map(|k| (0..j.cols).map(|c| v_t[(k, c)]).collect())
-        .collect();
-    Ok(RankKernel {
-        singular_values: sv,
-        threshold,
-        rank,
-        kernel,
-    })
+    let rank = if sigma_max > 0.0 { sv.iter().filter(|&&s| s > threshold).count() } else { 0 };
+    let kernel = (rank..j.cols).map(|k| (0..j.cols).map(|c| v_t[(k, c)]).collect()).collect();
+    Ok(RankKernel { singular_values: sv, threshold, rank, kernel })
 }
 
 /// `J_N(x)` and its rank/kernel in one call.
@@ -291,17 +236,10 @@ pub fn identifiability<P: ProbeMap + ?Sized>(
 fn orthonormal_basis(vectors: &[Vec<f64>], n: usize) -> Result<DMatrix<f64>, Error> {
     for v in vectors {
         if v.len() != n {
-            return Err(Error::ShapeMismatch {
-                what: "subspace vector length",
-                expected: n,
-                found: v.len(),
-            });
+            return Err(Error::ShapeMismatch { what: "subspace vector length", expected: n, found: v.len() });
         }
         if let Some(index) = v.iter().position(|x| !x.is_finite()) {
-            return Err(Error::NonFiniteProbeOutput {
-                index,
-                value: v[index],
-            });
+            return Err(Error::NonFiniteProbeOutput { index, value: v[index] });
         }
     }
     if vectors.is_empty() {
@@ -333,11 +271,7 @@ pub fn principal_angles(a: &[Vec<f64>], b: &[Vec<f64>]) -> Result<Vec<f64>, Erro
     let qa0 = orthonormal_basis(a, n)?;
     let qb0 = orthonormal_basis(b, n)?;
     // Let A be the larger subspace.
-    let (qa, qb) = if qa0.ncols() >= qb0.ncols() {
-        (qa0, qb0)
-    } else {
-        (qb0, qa0)
-    };
+    let (qa, qb) = if qa0.ncols() >= qb0.ncols() { (qa0, qb0) } else { (qb0, qa0) };
     let k = qb.ncols();
     if k == 0 {
         return Ok(Vec::new());
@@ -351,11 +285,7 @@ pub fn principal_angles(a: &[Vec<f64>], b: &[Vec<f64>]) -> Result<Vec<f64>, Erro
     let angles = (0..k)
         .map(|i| {
             let c = cos[i].clamp(0.0, 1.0);
-            if c * c < 0.5 {
-                c.acos()
-            } else {
-                sin.get(i).copied().unwrap_or(0.0).clamp(0.0, 1.0).asin()
-            }
+            if c * c < 0.5 { c.acos() } else { sin.get(i).copied().unwrap_or(0.0).clamp(0.0, 1.0).asin() }
         })
         .collect();
     Ok(angles)

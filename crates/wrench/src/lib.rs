@@ -15,8 +15,8 @@ pub use contact::{Contact, GraspContacts, Jaw, Miss, grasp_contacts};
 pub use error::Error;
 pub use gripper::GripperConfig;
 pub use ident::{
-    AnalyticProbeMap, Jacobian, JacobianOptions, ProbeMap, RankKernel, identifiability, jacobian,
-    principal_angles, rank_and_kernel,
+    AnalyticProbeMap, Jacobian, JacobianOptions, ProbeMap, RankKernel, identifiability, jacobian, principal_angles,
+    rank_and_kernel,
 };
 pub use margin::{GraspEvaluation, GraspLabel, evaluate, evaluate_batch, evaluate_vectors};
 pub use obb::{Obb, ObbMethod, fit_obb, fit_obb_pca, fit_obb_refined};

@@ -32,12 +32,7 @@ impl GraspLabel {
     /// The labels of the empty wrench set `{0}` (the convention the probe map
     /// uses for a miss): margin 0, success logit -1, slip = lift height.
     pub fn no_contact(gripper: &GripperConfig) -> Self {
-        Self {
-            margin: 0.0,
-            success_logit: -1.0,
-            slip_m: gripper.lift_height_m,
-            contact_count: 0,
-        }
+        Self { margin: 0.0, success_logit: -1.0, slip_m: gripper.lift_height_m, contact_count: 0 }
     }
 }
 
@@ -61,11 +56,7 @@ impl GraspEvaluation {
 }
 
 /// Labels one grasp.
-pub fn evaluate(
-    state: &ObjectState,
-    action: &GraspAction,
-    gripper: &GripperConfig,
-) -> Result<GraspEvaluation, Error> {
+pub fn evaluate(state: &ObjectState, action: &GraspAction, gripper: &GripperConfig) -> Result<GraspEvaluation, Error> {
     let contacts = match grasp_contacts(state, action, gripper)? {
         GraspContacts::Touch(c) => c,
         GraspContacts::Miss(m) => return Ok(GraspEvaluation::Miss(m)),
@@ -77,20 +68,11 @@ pub fn evaluate(
     let w_g = gravity_wrench(state, gripper.gravity_m_s2);
     let success_logit = gravity_epsilon(&bases, &h, gripper.max_grip_force_n, &w_g) / weight_n;
     let slip_m = gripper.lift_height_m * (-success_logit).clamp(0.0, 1.0);
-    Ok(GraspEvaluation::Grasp(GraspLabel {
-        margin,
-        success_logit,
-        slip_m,
-        contact_count: contacts.len(),
-    }))
+    Ok(GraspEvaluation::Grasp(GraspLabel { margin, success_logit, slip_m, contact_count: contacts.len() }))
 }
 
 /// Labels one grasp given the raw vectors of Eq. state and Eq. action.
-pub fn evaluate_vectors(
-    state: &[f64],
-    action: &[f64],
-    gripper: &GripperConfig,
-) -> Result<GraspEvaluation, Error> {
+pub fn evaluate_vectors(state: &[f64], action: &[f64], gripper: &GripperConfig) -> Result<GraspEvaluation, Error> {
     let s = ObjectState::from_vector(state)?;
     let a = GraspAction::from_vector(action)?;
     evaluate(&s, &a, gripper)

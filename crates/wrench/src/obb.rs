@@ -47,11 +47,7 @@ impl Obb {
     pub fn rotation_matrix(&self) -> [[f64; 3]; 3] {
         let q = self.world_from_box.rotation;
         let cols = [q * Vector::X, q * Vector::Y, q * Vector::Z];
-        [
-            [cols[0].x, cols[1].x, cols[2].x],
-            [cols[0].y, cols[1].y, cols[2].y],
-            [cols[0].z, cols[1].z, cols[2].z],
-        ]
+        [[cols[0].x, cols[1].x, cols[2].x], [cols[0].y, cols[1].y, cols[2].y], [cols[0].z, cols[1].z, cols[2].z]]
     }
 
     /// Orientation as an axis-angle vector (the `r` of Eq. state), radians.
@@ -62,9 +58,7 @@ impl Obb {
 
     /// Whether `p` (same frame as the box pose) lies in the box, up to `tol_m`.
     pub fn contains(&self, p: [f64; 3], tol_m: f64) -> bool {
-        let q = self
-            .world_from_box
-            .inverse_transform_point(Vector::new(p[0], p[1], p[2]));
+        let q = self.world_from_box.inverse_transform_point(Vector::new(p[0], p[1], p[2]));
         let e = self.half_extents_m;
         q.x.abs() <= e[0] + tol_m && q.y.abs() <= e[1] + tol_m && q.z.abs() <= e[2] + tol_m
     }
@@ -93,17 +87,11 @@ pub fn fit_obb_pca(points: &[[f64; 3]]) -> Result<Obb, Error> {
     let (pose, cuboid) = parry3d_f64::utils::obb(&pts);
     // Re-measure the extents in the returned frame: this also makes the
     // centre exact for the degenerate (repeated eigenvalue) case.
-    Ok(
-        box_in_frame(&pts, pose.rotation, ObbMethod::ParryPca).unwrap_or(Obb {
-            world_from_box: pose,
-            half_extents_m: [
-                cuboid.half_extents.x,
-                cuboid.half_extents.y,
-                cuboid.half_extents.z,
-            ],
-            method: ObbMethod::ParryPca,
-        }),
-    )
+    Ok(box_in_frame(&pts, pose.rotation, ObbMethod::ParryPca).unwrap_or(Obb {
+        world_from_box: pose,
+        half_extents_m: [cuboid.half_extents.x, cuboid.half_extents.y, cuboid.half_extents.z],
+        method: ObbMethod::ParryPca,
+    }))
 }
 
 /// Tight box of `pts` with axes given by `rot`.

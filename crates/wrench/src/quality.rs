@@ -166,6 +166,11 @@ fn fmax(a: f64, b: f64) -> f64 {
 /// `<n, u>` and keeps the tangential term, so each antipodal pair costs one
 /// set of dot products. An empty set has `h = 0` (the wrench set `{0}`).
 pub fn support_function(bases: &[ContactWrenchBasis]) -> [f64; N_DIRECTIONS] {
+    support_kernel(bases)
+}
+
+#[inline(always)]
+fn support_kernel(bases: &[ContactWrenchBasis]) -> [f64; N_DIRECTIONS] {
     let half = &set().half;
     let mut h = [0.0; N_DIRECTIONS];
     if bases.is_empty() {
@@ -226,12 +231,7 @@ pub fn epsilon_of_wrenches(wrenches: &[[f64; 6]]) -> f64 {
     }
     directions()
         .iter()
-        .map(|u| {
-            wrenches
-                .iter()
-                .map(|w| (0..6).map(|k| w[k] * u[k]).sum::<f64>())
-                .fold(f64::NEG_INFINITY, f64::max)
-        })
+        .map(|u| wrenches.iter().map(|w| (0..6).map(|k| w[k] * u[k]).sum::<f64>()).fold(f64::NEG_INFINITY, f64::max))
         .fold(f64::INFINITY, f64::min)
 }
 

@@ -57,57 +57,30 @@ impl ObjectState {
         }
         let t = world_from_box.translation;
         let q = world_from_box.rotation;
-        let pose_ok = [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
-            .iter()
-            .all(|v| v.is_finite());
+        let pose_ok = [t.x, t.y, t.z, q.x, q.y, q.z, q.w].iter().all(|v| v.is_finite());
         if !pose_ok {
-            return Err(Error::NonFiniteState {
-                index: 0,
-                value: f64::NAN,
-            });
+            return Err(Error::NonFiniteState { index: 0, value: f64::NAN });
         }
         for (i, &value) in com_box_m.iter().enumerate() {
             if !value.is_finite() {
-                return Err(Error::NonFiniteState {
-                    index: 11 + i,
-                    value,
-                });
+                return Err(Error::NonFiniteState { index: 11 + i, value });
             }
         }
-        Ok(Self {
-            world_from_box,
-            half_extents_m,
-            friction,
-            mass_kg,
-            com_box_m,
-        })
+        Ok(Self { world_from_box, half_extents_m, friction, mass_kg, com_box_m })
     }
 
     /// Reads the 14-vector of Eq. state.
     pub fn from_vector(x: &[f64]) -> Result<Self, Error> {
         if x.len() != STATE_DIM {
-            return Err(Error::ShapeMismatch {
-                what: "state length",
-                expected: STATE_DIM,
-                found: x.len(),
-            });
+            return Err(Error::ShapeMismatch { what: "state length", expected: STATE_DIM, found: x.len() });
         }
         for (index, &value) in x.iter().enumerate() {
             if !value.is_finite() {
                 return Err(Error::NonFiniteState { index, value });
             }
         }
-        let pose = Pose::from_parts(
-            Vector::new(x[0], x[1], x[2]),
-            rotation_from_axis_angle([x[3], x[4], x[5]]),
-        );
-        Self::new(
-            pose,
-            [x[6].exp(), x[7].exp(), x[8].exp()],
-            x[9].exp(),
-            x[10].exp(),
-            [x[11], x[12], x[13]],
-        )
+        let pose = Pose::from_parts(Vector::new(x[0], x[1], x[2]), rotation_from_axis_angle([x[3], x[4], x[5]]));
+        Self::new(pose, [x[6].exp(), x[7].exp(), x[8].exp()], x[9].exp(), x[10].exp(), [x[11], x[12], x[13]])
     }
 
     /// Writes the 14-vector of Eq. state (rotation on the principal branch).
@@ -136,11 +109,7 @@ impl ObjectState {
 
     /// Centre of mass in world coordinates.
     pub fn com_world(&self) -> Vector {
-        self.world_from_box.transform_point(Vector::new(
-            self.com_box_m[0],
-            self.com_box_m[1],
-            self.com_box_m[2],
-        ))
+        self.world_from_box.transform_point(Vector::new(self.com_box_m[0], self.com_box_m[1], self.com_box_m[2]))
     }
 }
 
@@ -157,38 +126,25 @@ impl GraspAction {
     /// Validates a grasp pose and opening.
     pub fn new(world_from_gripper: Pose, width_m: f64) -> Result<Self, Error> {
         if !width_m.is_finite() {
-            return Err(Error::NonFiniteAction {
-                index: 6,
-                value: width_m,
-            });
+            return Err(Error::NonFiniteAction { index: 6, value: width_m });
         }
         if width_m < 0.0 {
             return Err(Error::NegativeWidth { width_m });
         }
-        Ok(Self {
-            world_from_gripper,
-            width_m,
-        })
+        Ok(Self { world_from_gripper, width_m })
     }
 
     /// Reads the 7-vector of Eq. action.
     pub fn from_vector(a: &[f64]) -> Result<Self, Error> {
         if a.len() != ACTION_DIM {
-            return Err(Error::ShapeMismatch {
-                what: "action length",
-                expected: ACTION_DIM,
-                found: a.len(),
-            });
+            return Err(Error::ShapeMismatch { what: "action length", expected: ACTION_DIM, found: a.len() });
         }
         for (index, &value) in a.iter().enumerate() {
             if !value.is_finite() {
                 return Err(Error::NonFiniteAction { index, value });
             }
         }
-        let pose = Pose::from_parts(
-            Vector::new(a[0], a[1], a[2]),
-            rotation_from_axis_angle([a[3], a[4], a[5]]),
-        );
+        let pose = Pose::from_parts(Vector::new(a[0], a[1], a[2]), rotation_from_axis_angle([a[3], a[4], a[5]]));
         Self::new(pose, a[6])
     }
 

@@ -29,23 +29,12 @@ pub struct ContactWrenchBasis {
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 fn wrench(f: [f64; 3], r: [f64; 3], scale: f64, inv_l: f64) -> [f64; 6] {
     let t = cross(r, f);
-    [
-        scale * f[0],
-        scale * f[1],
-        scale * f[2],
-        scale * t[0] * inv_l,
-        scale * t[1] * inv_l,
-        scale * t[2] * inv_l,
-    ]
+    [scale * f[0], scale * f[1], scale * f[2], scale * t[0] * inv_l, scale * t[1] * inv_l, scale * t[2] * inv_l]
 }
 
 /// The wrench bases of the contacts on the box of `state`, about its centre
@@ -66,9 +55,7 @@ pub fn contact_bases(contacts: &[Contact], state: &ObjectState) -> Vec<ContactWr
         .iter()
         .map(|k| {
             let pw = k.point_world;
-            let p = state
-                .world_from_box
-                .inverse_transform_point(Vector::new(pw[0], pw[1], pw[2]));
+            let p = state.world_from_box.inverse_transform_point(Vector::new(pw[0], pw[1], pw[2]));
             let r = [p.x - c[0], p.y - c[1], p.z - c[2]];
             ContactWrenchBasis {
                 normal: wrench(to_box(k.normal_world), r, k.weight, inv_l),
@@ -82,8 +69,7 @@ pub fn contact_bases(contacts: &[Contact], state: &ObjectState) -> Vec<ContactWr
 /// The gravity wrench in the box frame, newtons: `[R^T (0, 0, -m g); 0]`
 /// (gravity has no torque about the centre of mass).
 pub fn gravity_wrench(state: &ObjectState, gravity_m_s2: f64) -> [f64; 6] {
-    let g = state.world_from_box.rotation.inverse()
-        * Vector::new(0.0, 0.0, -state.mass_kg * gravity_m_s2);
+    let g = state.world_from_box.rotation.inverse() * Vector::new(0.0, 0.0, -state.mass_kg * gravity_m_s2);
     [g.x, g.y, g.z, 0.0, 0.0, 0.0]
 }
 

@@ -9,21 +9,14 @@ use std::path::Path;
 use wrench::*;
 
 fn good() -> ([f64; 14], [f64; 7]) {
-    (
-        state([0.0; 3], [0.0; 3], [0.03, 0.02, 0.05], 0.5, 0.3, [0.0; 3]),
-        side_grasp([0.0; 3], 0.075),
-    )
+    (state([0.0; 3], [0.0; 3], [0.03, 0.02, 0.05], 0.5, 0.3, [0.0; 3]), side_grasp([0.0; 3], 0.075))
 }
 
 #[test]
 fn non_finite_state_and_action() {
     let g = gripper();
     let (x, a) = good();
-    for (i, bad) in [
-        (4usize, f64::NAN),
-        (12, f64::INFINITY),
-        (9, f64::NEG_INFINITY),
-    ] {
+    for (i, bad) in [(4usize, f64::NAN), (12, f64::INFINITY), (9, f64::NEG_INFINITY)] {
         let mut xb = x;
         xb[i] = bad;
         match evaluate_vectors(&xb, &a, &g) {
@@ -39,14 +32,7 @@ fn non_finite_state_and_action() {
             other => panic!("expected NonFiniteAction, got {other:?}"),
         }
     }
-    assert!(matches!(
-        evaluate_vectors(&x[..13], &a, &g),
-        Err(Error::ShapeMismatch {
-            expected: 14,
-            found: 13,
-            ..
-        })
-    ));
+    assert!(matches!(evaluate_vectors(&x[..13], &a, &g), Err(Error::ShapeMismatch { expected: 14, found: 13, .. })));
 }
 
 #[test]
@@ -68,28 +54,16 @@ fn non_positive_extents_friction_mass() {
         ObjectState::new(p, [0.01, 0.02, 0.03], -0.5, 0.3, [0.0; 3]),
         Err(Error::NonPositiveFriction { .. })
     ));
-    assert!(matches!(
-        ObjectState::new(p, [0.01, 0.02, 0.03], 0.5, 0.0, [0.0; 3]),
-        Err(Error::NonPositiveMass { .. })
-    ));
+    assert!(matches!(ObjectState::new(p, [0.01, 0.02, 0.03], 0.5, 0.0, [0.0; 3]), Err(Error::NonPositiveMass { .. })));
     // A log half-extent that overflows (or underflows) once exponentiated.
     let (mut x, _) = good();
     x[8] = 1000.0;
-    assert!(matches!(
-        ObjectState::from_vector(&x),
-        Err(Error::NonPositiveExtent { axis: 2, .. })
-    ));
+    assert!(matches!(ObjectState::from_vector(&x), Err(Error::NonPositiveExtent { axis: 2, .. })));
     x[8] = -1000.0;
-    assert!(matches!(
-        ObjectState::from_vector(&x),
-        Err(Error::NonPositiveExtent { axis: 2, .. })
-    ));
+    assert!(matches!(ObjectState::from_vector(&x), Err(Error::NonPositiveExtent { axis: 2, .. })));
     let (mut x, _) = good();
     x[9] = -1000.0;
-    assert!(matches!(
-        ObjectState::from_vector(&x),
-        Err(Error::NonPositiveFriction { .. })
-    ));
+    assert!(matches!(ObjectState::from_vector(&x), Err(Error::NonPositiveFriction { .. })));
 }
 
 #[test]
@@ -97,15 +71,9 @@ fn negative_or_too_wide_opening() {
     let g = gripper();
     let (x, mut a) = good();
     a[6] = -0.001;
-    assert!(matches!(
-        evaluate_vectors(&x, &a, &g),
-        Err(Error::NegativeWidth { .. })
-    ));
+    assert!(matches!(evaluate_vectors(&x, &a, &g), Err(Error::NegativeWidth { .. })));
     a[6] = 0.2;
-    assert!(matches!(
-        evaluate_vectors(&x, &a, &g),
-        Err(Error::WidthAboveMaximum { .. })
-    ));
+    assert!(matches!(evaluate_vectors(&x, &a, &g), Err(Error::WidthAboveMaximum { .. })));
 }
 
 #[test]
@@ -117,25 +85,16 @@ fn batch_shapes_and_first_error() {
     let out = evaluate_batch(&states, &actions, 2, &g).unwrap();
     assert_eq!(out.len(), 4);
     assert!(out.iter().all(|e| e == &out[0]));
-    assert!(matches!(
-        evaluate_batch(&states, &actions[..21], 2, &g),
-        Err(Error::ShapeMismatch { .. })
-    ));
+    assert!(matches!(evaluate_batch(&states, &actions[..21], 2, &g), Err(Error::ShapeMismatch { .. })));
     let mut bad = actions.clone();
     bad[3 * 7 + 6] = -1.0;
-    assert!(matches!(
-        evaluate_batch(&states, &bad, 2, &g),
-        Err(Error::NegativeWidth { .. })
-    ));
+    assert!(matches!(evaluate_batch(&states, &bad, 2, &g), Err(Error::NegativeWidth { .. })));
 }
 
 #[test]
 fn obb_bad_points() {
     assert!(matches!(fit_obb(&[]), Err(Error::EmptyPointSet)));
-    assert!(matches!(
-        fit_obb(&[[0.0; 3], [1.0, f64::NAN, 0.0]]),
-        Err(Error::NonFinitePoint { index: 1 })
-    ));
+    assert!(matches!(fit_obb(&[[0.0; 3], [1.0, f64::NAN, 0.0]]), Err(Error::NonFinitePoint { index: 1 })));
 }
 
 fn config_text() -> String {
@@ -147,56 +106,28 @@ fn config_errors_name_file_and_field() {
     let file = Path::new("test-gripper.toml");
     let text = config_text();
     let cases = [
-        (
-            "max_opening_m = 0.08",
-            "max_opening_m = -0.08",
-            "gripper.max_opening_m",
-        ),
+        ("max_opening_m = 0.08", "max_opening_m = -0.08", "gripper.max_opening_m"),
         ("pad_compliance_m = 0.001", "", "contact.pad_compliance_m"),
         ("patch_rows = 3", "patch_rows = 0", "contact.patch_rows"),
-        (
-            "max_grip_force_n = 70.0",
-            "max_grip_force_n = \"strong\"",
-            "gripper.max_grip_force_n",
-        ),
-        (
-            "jaw_depth_m = 0.045",
-            "jaw_depth_m = 0.001",
-            "gripper.jaw_depth_m",
-        ),
+        ("max_grip_force_n = 70.0", "max_grip_force_n = \"strong\"", "gripper.max_grip_force_n"),
+        ("jaw_depth_m = 0.045", "jaw_depth_m = 0.001", "gripper.jaw_depth_m"),
     ];
     for (from, to, field) in cases {
         assert!(text.contains(from), "{from}");
         let broken = text.replace(from, to);
         match GripperConfig::parse(&broken, file) {
             Err(e @ Error::InvalidConfig { .. }) => {
-                let Error::InvalidConfig {
-                    file: f,
-                    field: got,
-                    ..
-                } = &e
-                else {
-                    unreachable!()
-                };
+                let Error::InvalidConfig { file: f, field: got, .. } = &e else { unreachable!() };
                 assert_eq!(f, file);
                 assert_eq!(got, field);
                 let msg = e.to_string();
-                assert!(
-                    msg.contains("test-gripper.toml") && msg.contains(field),
-                    "{msg}"
-                );
+                assert!(msg.contains("test-gripper.toml") && msg.contains(field), "{msg}");
             }
             other => panic!("{field}: expected InvalidConfig, got {other:?}"),
         }
     }
-    assert!(matches!(
-        GripperConfig::parse("not = [toml", file),
-        Err(Error::InvalidConfig { .. })
-    ));
-    assert!(matches!(
-        GripperConfig::load("/nonexistent/gripper.toml"),
-        Err(Error::ConfigRead { .. })
-    ));
+    assert!(matches!(GripperConfig::parse("not = [toml", file), Err(Error::InvalidConfig { .. })));
+    assert!(matches!(GripperConfig::load("/nonexistent/gripper.toml"), Err(Error::ConfigRead { .. })));
 }
 
 #[test]

@@ -11,10 +11,7 @@ use wrench::*;
 const E: [f64; 3] = [0.03, 0.02, 0.05];
 
 fn centred() -> ([f64; 14], [f64; 7]) {
-    (
-        state([0.4, -0.1, 0.05], [0.0; 3], E, 0.5, 0.3, [0.0; 3]),
-        side_grasp([0.4, -0.1, 0.05], 0.075),
-    )
+    (state([0.4, -0.1, 0.05], [0.0; 3], E, 0.5, 0.3, [0.0; 3]), side_grasp([0.4, -0.1, 0.05], 0.075))
 }
 
 #[test]
@@ -30,12 +27,7 @@ fn antipodal_through_centre_is_positive_and_symmetric() {
     let mut mirrored = a;
     mirrored[3] = std::f64::consts::FRAC_PI_2;
     let lm = label(&x, &mirrored, &g);
-    assert!(
-        (lm.margin - l.margin).abs() < 1e-12,
-        "{} vs {}",
-        lm.margin,
-        l.margin
-    );
+    assert!((lm.margin - l.margin).abs() < 1e-12, "{} vs {}", lm.margin, l.margin);
 
     // Swapping the jaws (closing axis reversed) changes nothing either.
     let swapped_rot = rotation_from_axis_angle([0.0, 0.0, std::f64::consts::PI]);
@@ -49,11 +41,7 @@ fn antipodal_through_centre_is_positive_and_symmetric() {
     // is mu (one cone edge points along +y with tangential part mu), and
     // +e_fy is direction N_QUASI_UNIFORM + 2 of the set.
     let h = support_function(&basis_of(&x, &a, &g));
-    assert!(
-        (h[N_QUASI_UNIFORM + 2] - 0.5).abs() < 1e-12,
-        "{}",
-        h[N_QUASI_UNIFORM + 2]
-    );
+    assert!((h[N_QUASI_UNIFORM + 2] - 0.5).abs() < 1e-12, "{}", h[N_QUASI_UNIFORM + 2]);
     // and the squeeze axis: +-x force per unit normal force is 1 (a pad's
     // normal) -- the cone edges have normal component exactly 1.
     assert!((h[N_QUASI_UNIFORM] - 1.0).abs() < 1e-12);
@@ -83,10 +71,7 @@ fn com_moves_margin_and_mass_moves_only_success_and_slip() {
     off[13] = 0.04; // COM 4 cm above the grasp line
     let l0 = label(&x, &a, &g);
     let l1 = label(&off, &a, &g);
-    assert!(
-        (l1.margin - l0.margin).abs() > 1e-3,
-        "COM moves the torque arms"
-    );
+    assert!((l1.margin - l0.margin).abs() > 1e-3, "COM moves the torque arms");
     assert!((l1.success_logit - l0.success_logit).abs() > 1e-3);
     // Mass enters only the success call and the slip estimate.
     let mut heavy = x;
@@ -128,11 +113,7 @@ fn two_jaw_not_degenerate() {
     let g = gripper();
     let (x, a) = centred();
     let patch = label(&x, &a, &g);
-    assert!(
-        patch.margin > 0.05,
-        "patch contacts: epsilon {}",
-        patch.margin
-    );
+    assert!(patch.margin > 0.05, "patch contacts: epsilon {}", patch.margin);
     assert!(patch.contact_count >= 6);
 
     // The defect: one point per jaw.
@@ -144,11 +125,7 @@ fn two_jaw_not_degenerate() {
         xm[9] = f64::ln(mu);
         let l = label(&xm, &a, &point);
         assert_eq!(l.contact_count, 2);
-        assert!(
-            l.margin <= 1e-12,
-            "point contacts at mu {mu}: epsilon {}",
-            l.margin
-        );
+        assert!(l.margin <= 1e-12, "point contacts at mu {mu}: epsilon {}", l.margin);
     }
 }
 
@@ -158,23 +135,14 @@ fn misses_are_typed() {
     let (x, a) = centred();
     let mut far = a;
     far[0] += 1.0;
-    assert!(matches!(
-        evaluate_vectors(&x, &far, &g).unwrap(),
-        GraspEvaluation::Miss(Miss::NoContact { .. })
-    ));
+    assert!(matches!(evaluate_vectors(&x, &far, &g).unwrap(), GraspEvaluation::Miss(Miss::NoContact { .. })));
     let mut narrow = a;
     narrow[6] = 0.04; // box is 0.06 wide along x
-    assert!(matches!(
-        evaluate_vectors(&x, &narrow, &g).unwrap(),
-        GraspEvaluation::Miss(Miss::PadInsideObject { .. })
-    ));
+    assert!(matches!(evaluate_vectors(&x, &narrow, &g).unwrap(), GraspEvaluation::Miss(Miss::PadInsideObject { .. })));
     // A tall box grasped through its centre from above hits the palm.
     let tall = state([0.0; 3], [0.0; 3], [0.03, 0.03, 0.1], 0.5, 0.3, [0.0; 3]);
     let top = [0.0, 0.0, 0.0, std::f64::consts::PI, 0.0, 0.0, 0.075];
-    assert_eq!(
-        evaluate_vectors(&tall, &top, &g).unwrap(),
-        GraspEvaluation::Miss(Miss::PalmCollision)
-    );
+    assert_eq!(evaluate_vectors(&tall, &top, &g).unwrap(), GraspEvaluation::Miss(Miss::PalmCollision));
     assert_eq!(Miss::PalmCollision.code(), 5);
 }
 
@@ -202,11 +170,7 @@ fn direction_set_is_fixed_unit_and_antipodal() {
             min_angle = min_angle.min(c.clamp(-1.0, 1.0).acos());
         }
     }
-    assert!(
-        min_angle > 35f64.to_radians(),
-        "min angle {}",
-        min_angle.to_degrees()
-    );
+    assert!(min_angle > 35f64.to_radians(), "min angle {}", min_angle.to_degrees());
 }
 
 proptest! {

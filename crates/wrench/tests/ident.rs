@@ -17,26 +17,14 @@ impl ProbeMap for Linear {
         self.a[0].len()
     }
     fn evaluate(&mut self, x: &[f64]) -> Result<Vec<f64>, Error> {
-        Ok(self
-            .a
-            .iter()
-            .map(|r| r.iter().zip(x).map(|(a, b)| a * b).sum())
-            .collect())
+        Ok(self.a.iter().map(|r| r.iter().zip(x).map(|(a, b)| a * b).sum()).collect())
     }
 }
 
 #[test]
 fn linear_map_has_exact_jacobian_and_kernel() {
-    let mut m = Linear {
-        a: vec![vec![1.0, 2.0, 0.0, 0.0], vec![0.0, 0.0, 1.0, 0.0]],
-    };
-    let (j, rk) = identifiability(
-        &mut m,
-        &[0.3, -2.0, 5.0, 1.0],
-        &JacobianOptions::default(),
-        1e-6,
-    )
-    .unwrap();
+    let mut m = Linear { a: vec![vec![1.0, 2.0, 0.0, 0.0], vec![0.0, 0.0, 1.0, 0.0]] };
+    let (j, rk) = identifiability(&mut m, &[0.3, -2.0, 5.0, 1.0], &JacobianOptions::default(), 1e-6).unwrap();
     for (r, row) in m.a.iter().enumerate() {
         for (c, v) in row.iter().enumerate() {
             assert!((j.get(r, c) - v).abs() < 1e-8);
@@ -66,10 +54,7 @@ fn principal_angles_closed_form() {
     let b = vec![vec![2.0, 0.0, 0.0], vec![0.0, t.cos(), t.sin()]];
     let ang = principal_angles(&a, &b).unwrap();
     assert_eq!(ang.len(), 2);
-    assert!(
-        ang[0].abs() < 1e-12 && (ang[1] - t).abs() < 1e-12,
-        "{ang:?}"
-    );
+    assert!(ang[0].abs() < 1e-12 && (ang[1] - t).abs() < 1e-12, "{ang:?}");
     // A tiny angle keeps its accuracy (sine branch).
     let s = 1e-9;
     let ang = principal_angles(&[vec![1.0, 0.0]], &[vec![1.0, s]]).unwrap();
@@ -77,35 +62,21 @@ fn principal_angles_closed_form() {
     // Orthogonal lines, and dimension = min of the two.
     let ang = principal_angles(&[vec![1.0, 0.0, 0.0]], &a[1..]).unwrap();
     assert!((ang[0] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
-    assert_eq!(
-        principal_angles(&a, &[vec![0.0, 0.0, 1.0]]).unwrap().len(),
-        1
-    );
+    assert_eq!(principal_angles(&a, &[vec![0.0, 0.0, 1.0]]).unwrap().len(), 1);
 }
 
 #[test]
 fn bad_options_and_outputs_are_typed() {
-    let mut m = Linear {
-        a: vec![vec![1.0, 0.0]],
-    };
+    let mut m = Linear { a: vec![vec![1.0, 0.0]] };
     let opts = JacobianOptions { relative_step: 0.0 };
-    assert!(matches!(
-        jacobian(&mut m, &[0.0, 0.0], &opts),
-        Err(Error::InvalidOption { .. })
-    ));
-    assert!(matches!(
-        jacobian(&mut m, &[0.0], &JacobianOptions::default()),
-        Err(Error::ShapeMismatch { .. })
-    ));
+    assert!(matches!(jacobian(&mut m, &[0.0, 0.0], &opts), Err(Error::InvalidOption { .. })));
+    assert!(matches!(jacobian(&mut m, &[0.0], &JacobianOptions::default()), Err(Error::ShapeMismatch { .. })));
     assert!(matches!(
         jacobian(&mut m, &[f64::NAN, 0.0], &JacobianOptions::default()),
         Err(Error::NonFiniteState { index: 0, .. })
     ));
     let j = jacobian(&mut m, &[0.0, 0.0], &JacobianOptions::default()).unwrap();
-    assert!(matches!(
-        rank_and_kernel(&j, -1.0),
-        Err(Error::InvalidOption { .. })
-    ));
+    assert!(matches!(rank_and_kernel(&j, -1.0), Err(Error::InvalidOption { .. })));
     struct Nan;
     impl ProbeMap for Nan {
         fn state_dim(&self) -> usize {
@@ -115,10 +86,7 @@ fn bad_options_and_outputs_are_typed() {
             Ok(vec![f64::NAN])
         }
     }
-    assert!(matches!(
-        jacobian(&mut Nan, &[0.0], &JacobianOptions::default()),
-        Err(Error::NonFiniteProbeOutput { .. })
-    ));
+    assert!(matches!(jacobian(&mut Nan, &[0.0], &JacobianOptions::default()), Err(Error::NonFiniteProbeOutput { .. })));
 }
 
 /// A cube (half-extent 3 cm, centre of mass on the closing axis) probed by
@@ -143,41 +111,15 @@ fn bad_options_and_outputs_are_typed() {
 fn cube_kernel_contains_the_symmetry_directions() {
     let g = gripper();
     let h = 0.03;
-    let x = state(
-        [0.5, 0.1, 0.2],
-        [0.0; 3],
-        [h; 3],
-        0.6,
-        0.4,
-        [0.007, 0.0, 0.0],
-    );
+    let x = state([0.5, 0.1, 0.2], [0.0; 3], [h; 3], 0.6, 0.4, [0.007, 0.0, 0.0]);
     let mut probes = Vec::new();
-    for (dy, dz, roll) in [
-        (0.0, 0.0, 0.0),
-        (0.006, 0.0, 0.2),
-        (0.0, -0.008, -0.3),
-        (-0.007, 0.004, 0.25),
-    ] {
+    for (dy, dz, roll) in [(0.0, 0.0, 0.0), (0.006, 0.0, 0.2), (0.0, -0.008, -0.3), (-0.007, 0.004, 0.25)] {
         // Side grasp rolled about the closing axis (world x).
-        let a = [
-            0.5,
-            0.1 + dy,
-            0.2 + dz,
-            -std::f64::consts::FRAC_PI_2 + roll,
-            0.0,
-            0.0,
-            0.075,
-        ];
+        let a = [0.5, 0.1 + dy, 0.2 + dz, -std::f64::consts::FRAC_PI_2 + roll, 0.0, 0.0, 0.075];
         probes.push(GraspAction::from_vector(&a).unwrap());
     }
     let mut map = AnalyticProbeMap::new(g, probes).unwrap();
-    let (j, rk) = identifiability(
-        &mut map,
-        &x,
-        &JacobianOptions::default(),
-        DEFAULT_RANK_TOLERANCE,
-    )
-    .unwrap();
+    let (j, rk) = identifiability(&mut map, &x, &JacobianOptions::default(), DEFAULT_RANK_TOLERANCE).unwrap();
     assert_eq!((j.rows, j.cols), (12, 14));
     // Every probe touches: no all-zero (no-contact convention) margin row.
     for p in 0..4 {
@@ -201,28 +143,16 @@ fn cube_kernel_contains_the_symmetry_directions() {
         }
         v
     };
-    let symmetric = [
-        unit(0, None),
-        unit(3, None),
-        unit(7, Some(8)),
-        unit(1, Some(12)),
-        unit(2, Some(13)),
-    ];
+    let symmetric = [unit(0, None), unit(3, None), unit(7, Some(8)), unit(1, Some(12)), unit(2, Some(13))];
     for v in &symmetric {
         for r in 0..j.rows {
             let d: f64 = (0..14).map(|c| j.get(r, c) * v[c]).sum();
-            assert!(
-                d.abs() <= 1e-7 * jn,
-                "symmetry direction moves output {r}: {d}"
-            );
+            assert!(d.abs() <= 1e-7 * jn, "symmetry direction moves output {r}: {d}");
         }
     }
     let angles = principal_angles(&rk.kernel, &symmetric).unwrap();
     assert_eq!(angles.len(), 5);
-    assert!(
-        angles.iter().all(|a| *a < 1e-6),
-        "principal angles {angles:?}"
-    );
+    assert!(angles.iter().all(|a| *a < 1e-6), "principal angles {angles:?}");
     // A direction that breaks the symmetry is not in the kernel: friction.
     let mu = unit(9, None);
     let a = principal_angles(&rk.kernel, &[mu]).unwrap();

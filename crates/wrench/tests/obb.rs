@@ -21,22 +21,11 @@ fn box_corners(centre: [f64; 3], r: [f64; 3], e: [f64; 3]) -> Vec<[f64; 3]> {
 fn a_box_is_its_own_obb() {
     let e = [0.05, 0.02, 0.035];
     let pts = box_corners([0.1, -0.2, 0.3], [0.3, -0.7, 1.1], e);
-    for fit in [
-        fit_obb_pca(&pts).unwrap(),
-        fit_obb_refined(&pts).unwrap(),
-        fit_obb(&pts).unwrap(),
-    ] {
+    for fit in [fit_obb_pca(&pts).unwrap(), fit_obb_refined(&pts).unwrap(), fit_obb(&pts).unwrap()] {
         let v = 8.0 * e.iter().product::<f64>();
-        assert!(
-            (fit.volume() / v - 1.0).abs() < 1e-9,
-            "{:?} {}",
-            fit.method,
-            fit.volume() / v
-        );
+        assert!((fit.volume() / v - 1.0).abs() < 1e-9, "{:?} {}", fit.method, fit.volume() / v);
         let c = fit.world_from_box.translation;
-        assert!(
-            (c.x - 0.1).abs() < 1e-12 && (c.y + 0.2).abs() < 1e-12 && (c.z - 0.3).abs() < 1e-12
-        );
+        assert!((c.x - 0.1).abs() < 1e-12 && (c.y + 0.2).abs() < 1e-12 && (c.z - 0.3).abs() < 1e-12);
         assert!(pts.iter().all(|p| fit.contains(*p, 1e-12)));
     }
 }
@@ -46,11 +35,7 @@ fn refinement_beats_pca_on_a_rotated_union() {
     // Two boxes stacked with a twist: the covariance axes are not the
     // tightest box axes.
     let mut pts = box_corners([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.04, 0.01, 0.02]);
-    pts.extend(box_corners(
-        [0.0, 0.0, 0.03],
-        [0.0, 0.0, 0.6],
-        [0.03, 0.015, 0.01],
-    ));
+    pts.extend(box_corners([0.0, 0.0, 0.03], [0.0, 0.0, 0.6], [0.03, 0.015, 0.01]));
     let pca = fit_obb_pca(&pts).unwrap();
     let refined = fit_obb_refined(&pts).unwrap();
     let best = fit_obb(&pts).unwrap();
@@ -68,8 +53,7 @@ fn refinement_beats_pca_on_a_rotated_union() {
 fn libero_dir() -> std::path::PathBuf {
     match std::env::var_os("OB_LIBERO_DIR") {
         Some(d) => d.into(),
-        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../../shared/assets/libero-hope"),
+        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/libero-hope"),
     }
 }
 
@@ -92,11 +76,7 @@ fn collision_vertices(xml: &std::path::Path) -> Vec<[f64; 3]> {
         if g.attribute("group") != Some("0") {
             continue;
         }
-        assert_eq!(
-            g.attribute("type"),
-            Some("box"),
-            "collision geoms of {xml:?} are boxes"
-        );
+        assert_eq!(g.attribute("type"), Some("box"), "collision geoms of {xml:?} are boxes");
         let pos = parse_vec(g.attribute("pos"), 3, &[0.0; 3]);
         // MuJoCo quaternions are (w, x, y, z).
         let q = parse_vec(g.attribute("quat"), 4, &[1.0, 0.0, 0.0, 0.0]);
@@ -105,8 +85,7 @@ fn collision_vertices(xml: &std::path::Path) -> Vec<[f64; 3]> {
         for sx in [-1.0, 1.0] {
             for sy in [-1.0, 1.0] {
                 for sz in [-1.0, 1.0] {
-                    let p = rot
-                        * parry3d_f64::math::Vector::new(sx * size[0], sy * size[1], sz * size[2]);
+                    let p = rot * parry3d_f64::math::Vector::new(sx * size[0], sy * size[1], sz * size[2]);
                     pts.push([p.x + pos[0], p.y + pos[1], p.z + pos[2]]);
                 }
             }
@@ -150,11 +129,7 @@ fn libero_obb_tightness() {
         let refined = fit_obb_refined(&pts).unwrap();
         let best = fit_obb(&pts).unwrap();
         for b in [pca, refined, best] {
-            assert!(
-                pts.iter().all(|p| b.contains(*p, 1e-9)),
-                "{name}: {:?} must bound",
-                b.method
-            );
+            assert!(pts.iter().all(|p| b.contains(*p, 1e-9)), "{name}: {:?} must bound", b.method);
         }
         let ratio = pca.volume() / refined.volume();
         println!(
@@ -166,10 +141,7 @@ fn libero_obb_tightness() {
         );
         // The refinement starts at the PCA frame and only accepts
         // improvements, so it is never looser.
-        assert!(
-            ratio >= 1.0 - 1e-12,
-            "{name}: refined looser than PCA ({ratio})"
-        );
+        assert!(ratio >= 1.0 - 1e-12, "{name}: refined looser than PCA ({ratio})");
         assert!(best.volume() <= pca.volume().min(refined.volume()) * (1.0 + 1e-15));
         worst = worst.max(ratio);
     }
