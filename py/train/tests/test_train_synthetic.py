@@ -167,3 +167,27 @@ def test_cli_score_and_baselines(
         base = json.loads(capsys.readouterr().out)
         assert abs(base["within_auc"] - 0.5) < 0.05
     assert res["top1_success"] > base["top1_success"] + 0.1
+
+
+def test_trains_on_the_obsim_synthetic_oracle(tmp_path: Path) -> None:
+    # The oracle of DESIGN §7 as py/sim writes it (obs (S, 24), state (S, 6), no
+    # object_id): the reader takes it as one view, and a short run ranks a scene's
+    # candidates better than the action-only reference -|p|^2 (the ranking a head
+    # that ignores z would learn: the logit is 2 - 1.5 |g - p|^2 + d . g with g ~ 0 a priori).
+    from obsim.synthetic import generate_synthetic
+
+    generate_synthetic(tmp_path / "oracle", {"train": 3000, "val": 500}, seed=0, n_actions=4)
+    ds = load_dataset(tmp_path / "oracle", ("train", "val"))
+    assert ds.folds["train"].view_shape() == (24,) and ds.folds["train"].state.shape == (3000, 6)
+    config = load_fit_config(REPO / "configs" / "train" / "synthetic.toml")
+    h = fit(tmp_path / "oracle", config, tmp_path / "run", progress=False, dataset=ds).history
+    val = ds.folds["val"]
+    prior, n = within_scene_auc(-(val.actions[..., :3] ** 2).sum(-1), val.success, val.executable)
+    with np.load(tmp_path / "oracle" / "val" / "shard-00000.npz") as z:
+        oracle, _ = within_scene_auc(z["success_logit"], val.success, val.executable)
+    print(
+        f"obsim oracle: trained {h[-1]['val_within_auc']:.4f}, action prior {prior:.4f}, oracle {oracle:.4f}, n {n}"
+    )
+    assert n > 100
+    assert h[-1]["val_within_auc"] > prior + 0.02
+    assert h[-1]["val_D_succ"] < h[0]["val_D_succ"]

@@ -100,7 +100,9 @@ def _baseline(args: argparse.Namespace) -> int:
     ds = load_dataset(args.data, ("train", args.fold))
     fold = ds.folds[args.fold]
     s = baseline_scores(args.kind, ds.folds["train"], fold, args.seed)
-    print(json.dumps({"baseline": args.kind, "fold": args.fold, **fold_metrics(s, fold)}, default=float))
+    from obtrain.score import json_clean
+
+    print(json.dumps(json_clean({"baseline": args.kind, "fold": args.fold, **fold_metrics(s, fold)})))
     return 0
 
 

@@ -9,10 +9,12 @@ key              dtype, shape           meaning
 ===============  =====================  ==========================================
 ``rgb``          u8 (S, V, H, W, 3)     images (image datasets)
 ``depth``        f16 (S, V, H, W)       depth in metres (image datasets)
-``obs``          f32 (S, V, D)          vector observations (synthetic oracle),
-                                        instead of ``rgb``/``depth``
-``state``        f32 (S, 14)            Eq. state (privileged baseline only)
-``object_id``    i16 (S,)
+``obs``          f32 (S, V, D) or       vector observations (synthetic oracle,
+                 (S, D)                 ``obsim synthetic``), instead of
+                                        ``rgb``/``depth``; (S, D) is one view
+``state``        f32 (S, 14)            Eq. state (privileged baseline only);
+                                        (S, 6) on the synthetic oracle
+``object_id``    i16 (S,)               optional for vector datasets (0)
 ``actions``      f32 (S, N_a, 7)        Eq. action
 ``success``      u8 (S, N_a)            lift success
 ``slip``         f32 (S, N_a)           >= 0
@@ -38,7 +40,7 @@ import numpy.typing as npt
 import torch
 
 FOLDS = ("train", "val", "cal", "test")
-LABEL_KEYS = ("state", "object_id", "actions", "success", "slip", "margin", "executable", "weight")
+LABEL_KEYS = ("state", "actions", "success", "slip", "margin", "executable", "weight")
 
 
 class DatasetError(ValueError):
@@ -148,15 +150,22 @@ def _read_shard(path: Path) -> dict[str, npt.NDArray[np.generic]]:
     with z:
         out = {k: _require(z, k, path) for k in LABEL_KEYS}
         if "obs" in z.files:
-            out["obs"] = np.asarray(z["obs"])
+            obs = np.asarray(z["obs"])
+            out["obs"] = obs[:, None, :] if obs.ndim == 2 else obs  # (S, D): one view
+            s0 = out["actions"].shape[0]
+            out["object_id"] = (
+                np.asarray(z["object_id"]) if "object_id" in z.files else np.zeros(s0, dtype=np.int16)
+            )
         else:
+            out["object_id"] = _require(z, "object_id", path)
             out["rgb"] = _require(z, "rgb", path)
             out["depth"] = _require(z, "depth", path)
     s, n_a = out["actions"].shape[:2] if out["actions"].ndim == 3 else (-1, -1)
     if out["actions"].ndim != 3 or out["actions"].shape[2] != 7:
         raise DatasetError(f"{path}: key 'actions' must be (S, N_a, 7), found {out['actions'].shape}")
+    if out["state"].ndim != 2 or out["state"].shape[0] != s:
+        raise DatasetError(f"{path}: key 'state' must be (S, n_state), found {out['state'].shape}")
     expect = {
-        "state": (s, 14),
         "object_id": (s,),
         "success": (s, n_a),
         "slip": (s, n_a),

@@ -309,7 +309,7 @@ def fit(
         raise ValueError(f"{data}: encoder {config.model.encoder!r} needs image folds (rgb/depth)")
     if config.model.encoder == "mlp" and train.is_image:
         raise ValueError(f"{data}: encoder 'mlp' needs vector observations ('obs')")
-    view_shape = (14,) if state_input else train.view_shape()
+    view_shape = (int(train.state.shape[1]),) if state_input else train.view_shape()
 
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT

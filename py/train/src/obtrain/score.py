@@ -114,6 +114,18 @@ def coverage_metrics(
     }
 
 
+def json_clean(obj: Any) -> Any:
+    """NaN/inf to None (strict JSON), recursively."""
+    if isinstance(obj, dict):
+        return {k: json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_clean(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if np.isfinite(f) else None
+    return obj
+
+
 def score_command(
     bundle: Path, data: Path, fold_name: str, k: int, seed: int, out: Path | None, scores_out: Path | None
 ) -> dict[str, Any]:
@@ -128,6 +140,7 @@ def score_command(
         result["conformal"] = coverage_metrics(cal, scored["s"], fold, seed + 1)
     if scores_out is not None:
         np.savez(scores_out, s=scored["s"], v=scored["v"], mu=scored["mu"], logvar=scored["logvar"])
+    result = json_clean(result)
     if out is not None:
         out.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return result
