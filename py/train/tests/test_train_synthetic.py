@@ -109,7 +109,8 @@ def test_synthetic_coverage_within_three_standard_errors(trained: dict[str, Any]
     assert cal.protocol == "one-per-scene" and cal.n > 1900
     cov = coverage_metrics(cal, trained["scored"]["s"], trained["test"], seed=1)
     print(
-        f"coverage {cov['coverage']:.4f} (SE {cov['coverage_se']:.4f}, n_cal {cal.n}, n_test {cov['n_test_pairs']})"
+        f"coverage {cov['coverage']:.4f} (SE {cov['coverage_se']:.4f}, "
+        f"n_cal {cal.n}, n_test {cov['n_test_pairs']})"
     )
     assert cov["n_test_pairs"] > 63_700
     assert 0.0060 < cov["coverage_se"] < 0.0075
@@ -186,7 +187,8 @@ def test_trains_on_the_obsim_synthetic_oracle(tmp_path: Path) -> None:
     with np.load(tmp_path / "oracle" / "val" / "shard-00000.npz") as z:
         oracle, _ = within_scene_auc(z["success_logit"], val.success, val.executable)
     print(
-        f"obsim oracle: trained {h[-1]['val_within_auc']:.4f}, action prior {prior:.4f}, oracle {oracle:.4f}, n {n}"
+        f"obsim oracle: trained {h[-1]['val_within_auc']:.4f}, action prior {prior:.4f}, "
+        f"oracle {oracle:.4f}, n {n}"
     )
     assert n > 100
     assert h[-1]["val_within_auc"] > prior + 0.02
