@@ -1,4 +1,4 @@
-"""The ``obsim`` command: ``generate``, ``report``, ``synthetic``.
+"""The ``obsim`` command: ``generate``, ``report``, ``synthetic``, ``closed-loop``.
 
 Errors a user can cause (unknown corpus, missing asset, bad configuration,
 a folder of another configuration) print one line ``obsim: error: ...`` and
@@ -39,7 +39,59 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--cal", type=int, default=2000)
     s.add_argument("--test", type=int, default=64000)
     s.add_argument("--shard-size", type=int, default=8000)
+    c = sub.add_parser("closed-loop", help="fresh scenes against a decision node over iceoryx2")
+    c.add_argument("--bundle", required=True, help="bundle folder with encoder, head and calibration")
+    c.add_argument("--scenes", type=int, required=True)
+    c.add_argument(
+        "--prefix", default=None, help="service prefix (default: 'default', or unique with --spawn-node)"
+    )
+    c.add_argument("--seed", type=int, default=0, help="scene i: SeedSequence([seed, 4, i])")
+    c.add_argument("--corpus", default="procedural", help="'procedural' (default) or 'libero:DIR'")
+    c.add_argument(
+        "--config", default="configs/sim/tiny.toml", help="sim config (camera, scene prior, rollout)"
+    )
+    c.add_argument("--views", type=int, default=1, help="ring cameras in the first view set (default 1)")
+    c.add_argument("--node-candidates", action="store_true", help="send n_cand = 0: the node samples rho")
+    c.add_argument(
+        "--spawn-node", default=None, help="decision-node binary to start (and SIGTERM at the end)"
+    )
+    c.add_argument("--node-config", default="configs/node.toml", help="node config for --spawn-node")
+    c.add_argument("--node-log", default=None, help="MCAP log of the spawned node")
+    c.add_argument("--out", default=None, help="write the summary and per-scene records as JSON")
+    c.add_argument("--timeout", type=float, default=30.0, help="bounded waits, seconds (default 30)")
+    c.add_argument("--threads", type=int, default=1, help="torch threads of the encoder (default 1)")
+    c.add_argument("--quiet", action="store_true", help="no per-scene lines on stderr")
     return p
+
+
+def _closed_loop(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from obsim.closed_loop import ClosedLoopError, run_closed_loop, summary_text
+
+    try:
+        cfg = load_config(args.config)
+        res = run_closed_loop(
+            Path(args.bundle),
+            cfg,
+            args.scenes,
+            corpus=args.corpus,
+            seed=args.seed,
+            prefix=args.prefix,
+            views=args.views,
+            node_candidates=args.node_candidates,
+            spawn_node=Path(args.spawn_node) if args.spawn_node else None,
+            node_config=Path(args.node_config),
+            node_log=Path(args.node_log) if args.node_log else None,
+            out=Path(args.out) if args.out else None,
+            timeout_s=args.timeout,
+            threads=args.threads,
+            progress=not args.quiet,
+        )
+    except (ClosedLoopError, ValueError) as e:
+        raise ConfigError(str(e)) from None
+    print(summary_text(res["summary"]))
+    print(json.dumps(res["summary"]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
             except GenerateError as e:
                 raise ConfigError(str(e)) from None
             print(json.dumps(summary))
+        elif args.command == "closed-loop":
+            _closed_loop(args)
         elif args.command == "report":
             from obsim.dataset import DatasetError
             from obsim.report import report

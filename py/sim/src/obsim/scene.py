@@ -23,6 +23,7 @@ mass moves the inertial frame, not its principal moments).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -313,8 +314,12 @@ class SceneModel:
             self._renderer = mujoco.Renderer(self.model, height=c.height, width=c.width)
         return self._renderer
 
-    def render_views(self) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
+    def render_views(
+        self, cameras: Sequence[int] | None = None
+    ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
         """RGB (V, H, W, 3) uint8 and metric depth (V, H, W) float32 of the ring.
+
+        ``cameras``: the ring cameras to render, in that order (default: all).
 
         Shadows and reflections are off; the gripper (group 2) and the
         collision hull (group 0) are hidden, only the visual mesh and the table
@@ -326,11 +331,12 @@ class SceneModel:
         opt.geomgroup[:] = 0
         opt.geomgroup[1] = 1
         mujoco.mj_forward(self.model, self.data)
-        v = self.cfg.camera.count
+        cams = list(range(self.cfg.camera.count)) if cameras is None else [int(c) for c in cameras]
+        v = len(cams)
         rgb = np.empty((v, self.cfg.camera.height, self.cfg.camera.width, 3), dtype=np.uint8)
         depth = np.empty((v, self.cfg.camera.height, self.cfg.camera.width), dtype=np.float32)
-        for i in range(v):
-            r.update_scene(self.data, camera=i, scene_option=opt)
+        for i, cam in enumerate(cams):
+            r.update_scene(self.data, camera=cam, scene_option=opt)
             r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
             r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
             rgb[i] = r.render()

@@ -1,0 +1,453 @@
+"""``obsim closed-loop``: the sensor node of Algorithm 2 against a running decision node.
+
+For each of N fresh MuJoCo scenes (the scene prior, drop and settle, camera
+ring and proposal of ``obsim generate``; scene ``i`` is seeded by numpy
+``SeedSequence([seed, 4, i])``, a stream no dataset fold uses, and its object
+is drawn uniformly from the corpus):
+
+1. render the first ``views`` ring cameras and encode the view set with the
+   bundle's encoder (fusion is inside the encoder);
+2. publish a LatentMsg carrying the scene's candidate grasps, drawn from the
+   proposal nu (or ``n_cand = 0`` with ``--node-candidates``: the node then
+   samples from its rho);
+3. wait (bounded) for the DecisionMsg;
+4. **sense**: render the named viewpoint, add it to the view set, re-encode the
+   fused set and publish a new latent for the same scene (next ``seq``); the
+   node's per-scene budget ends this, and a node that keeps sensing past the
+   camera count is an error;
+5. **act**: execute the chosen grasp with the simulation tier's rollout
+   (:class:`obsim.rollout.GraspExecutor`) and send FeedbackMsg (success, slip,
+   and the analytic tier's wrench margin of the executed grasp);
+6. **abstain** / rejected: nothing is executed.
+
+Empirical coverage is computed on the acted scenes from the decision's own
+``s`` and ``q_hat`` for the one-per-scene prediction set ``C = {y : score(y)
+<= q_hat}`` with ``score(1) = 1 - s`` and ``score(0) = s``; it is the same
+executed-actions-only quantity as ``decision-node inspect``'s.
+
+``--spawn-node BIN`` starts ``BIN run --bundle ... --config ... --prefix ...
+--log ...`` itself, waits for its ready line and its services, and stops it
+with SIGTERM at the end (the log is then complete).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from obsim.config import SimConfig
+from obsim.msg import (
+    MAX_CAND,
+    MAX_LATENT_DIM,
+    VERDICT_ACT,
+    VERDICT_NAMES,
+    VERDICT_SENSE,
+    DecisionMsg,
+    Services,
+    feedback,
+    latent,
+)
+
+#: The SeedSequence entry that separates closed-loop scenes from the dataset folds (0..3).
+CLOSED_LOOP_STREAM = 4
+
+
+class ClosedLoopError(RuntimeError):
+    """A closed-loop run that cannot go on (no node, a timeout, a bundle that does not fit)."""
+
+
+@dataclass
+class SceneRecord:
+    """What happened in one scene."""
+
+    scene_id: int
+    object_id: int
+    object_name: str
+    n_cand: int
+    latents: list[int] = field(default_factory=list)
+    """The seq of every latent sent for the scene, in order."""
+    views: list[int] = field(default_factory=list)
+    """The ring cameras of the final view set."""
+    verdicts: list[str] = field(default_factory=list)
+    """The verdict of each latent's decision."""
+    verdict: str = ""
+    """The final verdict (act, abstain or rejected)."""
+    s: float = math.nan
+    v: float = math.nan
+    u: float = math.nan
+    q_hat: float = math.nan
+    alpha_t: float = math.nan
+    n_filtered: int = 0
+    action_index: int = -1
+    reject_code: int = 0
+    executed: bool = False
+    executable: bool = False
+    success: bool | None = None
+    slip_m: float | None = None
+    margin: float | None = None
+    covered: bool | None = None
+    feedback_seq: int | None = None
+    latency_ms: list[float] = field(default_factory=list)
+
+
+def covered(success: bool, s: float, q_hat: float) -> bool:
+    """Whether the observed label lies in the one-per-scene prediction set of s at q_hat."""
+    score = 1.0 - s if success else s
+    return score <= q_hat
+
+
+class NodeProcess:
+    """A ``decision-node run`` child process (``--spawn-node``)."""
+
+    def __init__(
+        self, binary: Path, bundle: Path, config: Path, prefix: str, log: Path, timeout_s: float
+    ) -> None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        cmd = [str(binary), "run", "--bundle", str(bundle), "--config", str(config)]
+        cmd += ["--prefix", prefix, "--log", str(log)]
+        try:
+            self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        except OSError as e:
+            raise ClosedLoopError(f"--spawn-node {binary}: cannot start it ({e})") from None
+        assert self.proc.stdout is not None
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout_s)
+        line = self.proc.stdout.readline() if ready else ""
+        if "ready" not in line:
+            self.proc.kill()
+            _, err = self.proc.communicate(timeout=10)
+            raise ClosedLoopError(
+                f"decision-node did not print its ready line within {timeout_s} s: "
+                f"{line.strip()!r} {err.strip()}"
+            )
+        self.ready_line = line.strip()
+
+    def stop(self, timeout_s: float = 30.0) -> tuple[int, str]:
+        """SIGTERM, wait; returns the exit status and the node's stderr."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            _, err = self.proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, err = self.proc.communicate(timeout=10)
+            raise ClosedLoopError(f"decision-node did not stop within {timeout_s} s of SIGTERM") from None
+        return int(self.proc.returncode), err
+
+
+class ClosedLoop:
+    """Scenes, encoder and the services of one prefix."""
+
+    def __init__(
+        self,
+        bundle: Path,
+        cfg: SimConfig,
+        corpus: str,
+        seed: int,
+        services: Services,
+        views: int = 1,
+        node_candidates: bool = False,
+        timeout_s: float = 30.0,
+    ) -> None:
+        import torch
+
+        from obsim.generate import SceneGenerator
+        from obtrain.encoder import load_encoder
+
+        self.cfg = cfg
+        self.seed = seed
+        self.svc = services
+        self.node_candidates = node_candidates
+        self.timeout_s = timeout_s
+        self.encoder = load_encoder(bundle)
+        shape = (4, cfg.camera.height, cfg.camera.width)
+        if tuple(self.encoder.input_shape) != shape:
+            raise ClosedLoopError(
+                f"{bundle}/encoder.json: view_shape {list(self.encoder.input_shape)} does not match the "
+                f"sim config's camera {list(shape)}"
+            )
+        if self.encoder.latent_dim > MAX_LATENT_DIM:
+            raise ClosedLoopError(f"{bundle}: latent_dim {self.encoder.latent_dim} > {MAX_LATENT_DIM}")
+        if not 1 <= views <= cfg.camera.count:
+            raise ClosedLoopError(f"--views must be in 1..={cfg.camera.count}, got {views}")
+        self.views = views
+        self.gen = SceneGenerator(corpus, cfg)
+        self._torch = torch
+        self.seq = 0
+
+    def close(self) -> None:
+        self.gen.close()
+
+    def encode(
+        self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32]
+    ) -> tuple[list[float], list[float]]:
+        """(mu, logvar) of q(z | view set): rgb (V, H, W, 3) u8, depth (V, H, W) metres."""
+        from obtrain.encoder import POINT_LOGVAR
+
+        torch = self._torch
+        x = torch.from_numpy(np.ascontiguousarray(rgb)).float().div_(255.0).permute(0, 3, 1, 2)
+        d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[:, None]
+        obs = torch.cat([x, d], dim=1)[None]
+        with torch.no_grad():
+            mu, logvar = self.encoder(obs)
+        if self.encoder.point_estimate:
+            logvar = torch.full_like(logvar, POINT_LOGVAR)
+        return [float(a) for a in mu[0].tolist()], [float(b) for b in logvar[0].tolist()]
+
+    def _decide(
+        self, rec: SceneRecord, mu: list[float], logvar: list[float], cand: list[list[float]]
+    ) -> DecisionMsg:
+        seq = self.seq
+        self.seq += 1
+        msg = latent(seq, rec.scene_id, mu, logvar, cand, view_count=len(rec.views))
+        t0 = time.perf_counter()
+        self.svc.send_latent(msg)
+        try:
+            d = self.svc.wait_decision(seq, self.timeout_s)
+        except TimeoutError:
+            raise ClosedLoopError(
+                f"no DecisionMsg for latent seq {seq} (scene {rec.scene_id}) on "
+                f"ob/{self.svc.prefix}/decision "
+                f"within {self.timeout_s} s: is the decision node still running?"
+            ) from None
+        rec.latency_ms.append(1e3 * (time.perf_counter() - t0))
+        rec.latents.append(seq)
+        rec.verdicts.append(VERDICT_NAMES.get(int(d.verdict), str(d.verdict)))
+        return d
+
+    def scene(self, index: int) -> SceneRecord:
+        """Runs one scene to its final verdict (and its feedback when it acted)."""
+        from obsim.proposal import action_from_params, focus_modes, sample_nu
+        from obsim.scene import sample_physics
+        from outcome_bottleneck import wrench
+
+        cfg, gen = self.cfg, self.gen
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, CLOSED_LOOP_STREAM, index]))
+        object_id = int(rng.integers(len(gen.specs)))
+        sm, ex = gen.model(object_id)
+        phys = sample_physics(cfg, sm.spec, rng)
+        sm.set_physics(phys)
+        qpos, _ = sm.drop_and_settle(rng)
+        state, box = sm.state(qpos, phys)
+        n = 0 if self.node_candidates else min(cfg.proposal.candidates, MAX_CAND)
+        modes = focus_modes(box["center"], box["rotation"], box["half_extents"], gen.grip.jaw_depth_m)
+        actions = (
+            action_from_params(sample_nu(rng, n, modes, cfg.proposal, gen.support)) if n else np.zeros((0, 7))
+        )
+        cand = [[float(x) for x in row] for row in actions.astype(np.float32)]
+        rec = SceneRecord(index, object_id, sm.spec.name, n)
+
+        sm.restore(qpos)
+        sm.park_gripper()
+        rec.views = list(range(self.views))
+        rgb, depth = sm.render_views(rec.views)
+        while True:
+            mu, logvar = self.encode(rgb, depth)
+            d = self._decide(rec, mu, logvar, cand)
+            if int(d.verdict) != VERDICT_SENSE:
+                break
+            if len(rec.views) >= cfg.camera.count:
+                raise ClosedLoopError(
+                    f"scene {index}: the node asked to sense after all {cfg.camera.count} views were sent "
+                    "(sense_budget larger than the camera ring?)"
+                )
+            cam = int(d.viewpoint) % cfg.camera.count
+            sm.restore(qpos)
+            sm.park_gripper()
+            r1, d1 = sm.render_views([cam])
+            rec.views.append(cam)
+            rgb, depth = np.concatenate([rgb, r1]), np.concatenate([depth, d1])
+
+        rec.verdict = VERDICT_NAMES.get(int(d.verdict), str(d.verdict))
+        rec.s, rec.v, rec.u = float(d.s), float(d.v), float(d.u)
+        rec.q_hat, rec.alpha_t = float(d.q_hat), float(d.alpha_t)
+        rec.n_filtered, rec.action_index, rec.reject_code = (
+            int(d.n_filtered),
+            int(d.action_index),
+            int(d.reject_code),
+        )
+        if int(d.verdict) == VERDICT_ACT:
+            if n:
+                action = actions[int(d.action_index)].astype(np.float64)
+            else:
+                action = np.array(list(d.action), dtype=np.float64)
+            result = ex.rollout(qpos, action)
+            analytic = wrench.evaluate(state[None], action[None, None], gen.wrench_gripper)
+            margin = float(
+                np.nan_to_num(np.asarray(analytic["margin"], dtype=np.float64).ravel()[0], nan=0.0)
+            )
+            rec.executed, rec.executable = True, result.executable
+            rec.success, rec.slip_m, rec.margin = result.success, result.slip_m, margin
+            rec.covered = covered(result.success, rec.s, rec.q_hat)
+            self.svc.send_feedback(feedback(int(d.seq), index, int(result.success), margin, result.slip_m))
+            rec.feedback_seq = int(d.seq)
+        sm.park_gripper()
+        return rec
+
+
+def summarise(records: list[SceneRecord]) -> dict[str, Any]:
+    """The closed loop's rates (None where a rate has no denominator)."""
+    n = len(records)
+    acted = [r for r in records if r.verdict == "act"]
+    abstained = [r for r in records if r.verdict == "abstain"]
+    rejected = [r for r in records if r.verdict == "rejected"]
+    senses = sum(v == "sense" for r in records for v in r.verdicts)
+
+    def rate(k: int, m: int) -> float | None:
+        return k / m if m else None
+
+    lat = [x for r in records for x in r.latency_ms]
+    return {
+        "scenes": n,
+        "latents": sum(len(r.latents) for r in records),
+        "acted": len(acted),
+        "abstained": len(abstained),
+        "rejected": len(rejected),
+        "sense_count": senses,
+        "scenes_sensed": sum("sense" in r.verdicts for r in records),
+        "act_rate": rate(len(acted), n),
+        "abstention_rate": rate(len(abstained), n),
+        "success_when_acting": rate(sum(bool(r.success) for r in acted), len(acted)),
+        "empirical_coverage": rate(sum(bool(r.covered) for r in acted), len(acted)),
+        "feedback_sent": sum(r.feedback_seq is not None for r in records),
+        "final_alpha_t": records[-1].alpha_t if records else None,
+        "round_trip_ms_p50": float(np.percentile(lat, 50)) if lat else None,
+        "round_trip_ms_p99": float(np.percentile(lat, 99)) if lat else None,
+    }
+
+
+def _fmt(x: Any) -> str:
+    return "n/a" if x is None else (f"{x:.3f}" if isinstance(x, float) else str(x))
+
+
+def summary_text(s: dict[str, Any]) -> str:
+    """The human-readable summary printed by ``obsim closed-loop``."""
+    lines = [
+        f"closed loop: {s['scenes']} scenes, {s['latents']} latents, {s['sense_count']} sense verdicts "
+        f"({s['scenes_sensed']} scenes sensed)",
+        f"  act rate            {_fmt(s['act_rate'])}  ({s['acted']} scenes)",
+        f"  abstention rate     {_fmt(s['abstention_rate'])}  ({s['abstained']} scenes; "
+        f"{s['rejected']} rejected)",
+        f"  success when acting {_fmt(s['success_when_acting'])}",
+        f"  empirical coverage  {_fmt(s['empirical_coverage'])}  (executed actions, one-per-scene set)",
+        f"  final alpha_t       {_fmt(s['final_alpha_t'])}",
+        f"  round trip ms       p50 {_fmt(s['round_trip_ms_p50'])}  p99 {_fmt(s['round_trip_ms_p99'])}",
+    ]
+    return "\n".join(lines)
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def run_closed_loop(
+    bundle: Path,
+    cfg: SimConfig,
+    scenes: int,
+    corpus: str = "procedural",
+    seed: int = 0,
+    prefix: str | None = None,
+    views: int = 1,
+    node_candidates: bool = False,
+    spawn_node: Path | None = None,
+    node_config: Path | None = None,
+    node_log: Path | None = None,
+    out: Path | None = None,
+    timeout_s: float = 30.0,
+    threads: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Runs the closed loop; returns ``{"summary", "scenes", ...}`` (also written to ``out``)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    if scenes < 1:
+        raise ClosedLoopError(f"--scenes must be >= 1, got {scenes}")
+    if prefix is None:
+        prefix = f"closed-loop-{os.getpid()}-{uuid.uuid4().hex[:8]}" if spawn_node else "default"
+    node: NodeProcess | None = None
+    if spawn_node is not None:
+        if node_log is None:
+            node_log = Path("runs/closed-loop") / f"{prefix}.mcap"
+        node = NodeProcess(
+            spawn_node, bundle, node_config or Path("configs/node.toml"), prefix, node_log, timeout_s
+        )
+    node_rc: int | None = None
+    node_stderr = ""
+    records: list[SceneRecord] = []
+    t0 = time.perf_counter()
+    try:
+        svc = Services(prefix)
+        try:
+            svc.wait_for_node(timeout_s)
+        except TimeoutError as e:
+            raise ClosedLoopError(
+                f"{e}: start `decision-node run --prefix {prefix}` or pass --spawn-node"
+            ) from None
+        loop = ClosedLoop(bundle, cfg, corpus, seed, svc, views, node_candidates, timeout_s)
+        try:
+            for i in range(scenes):
+                records.append(loop.scene(i))
+                if progress:
+                    r = records[-1]
+                    print(
+                        f"scene {i + 1}/{scenes} {r.object_name}: {'/'.join(r.verdicts)}"
+                        + (f" success={int(bool(r.success))}" if r.executed else ""),
+                        file=sys.stderr,
+                        flush=True,
+                    )
+        finally:
+            loop.close()
+        # Let the node read the last feedback before it is stopped.
+        time.sleep(0.2)
+    finally:
+        if node is not None:
+            node_rc, node_stderr = node.stop()
+    if node is not None and node_rc != 0:
+        raise ClosedLoopError(f"decision-node exited with status {node_rc}: {node_stderr.strip()}")
+    result: dict[str, Any] = {
+        "summary": summarise(records),
+        "seconds": time.perf_counter() - t0,
+        "bundle": str(bundle),
+        "prefix": prefix,
+        "seed": seed,
+        "corpus": corpus,
+        "views": views,
+        "node_log": str(node_log) if node_log is not None else None,
+        "node_stderr": node_stderr.strip() or None,
+        "scenes": [asdict(r) for r in records],
+    }
+    result = _json_safe(result)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+__all__ = [
+    "ClosedLoop",
+    "ClosedLoopError",
+    "SceneRecord",
+    "covered",
+    "run_closed_loop",
+    "summarise",
+    "summary_text",
+]
