@@ -7,11 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO
 
 from obtrain.cli import main as cli_main
 from obtrain.config import ConfigError, FitConfig, load_fit_config
 from obtrain.data import DatasetError, load_dataset
+
+# The repository root (py/train/tests/<file> -> three levels up).
+REPO = Path(__file__).resolve().parents[3]
 
 
 @pytest.mark.parametrize("path", sorted((REPO / "configs" / "train").rglob("*.toml")), ids=lambda p: p.name)

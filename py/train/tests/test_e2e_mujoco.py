@@ -8,12 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import REPO
-
 import outcome_bottleneck as ob
 import outcome_bottleneck.conformal
 from obtrain.cli import main as cli_main
 from obtrain.encoder import load_encoder
+
+# The repository root (py/train/tests/<file> -> three levels up).
+REPO = Path(__file__).resolve().parents[3]
 
 
 def test_tiny_mujoco_corpus_end_to_end(tmp_path: Path) -> None:

@@ -10,11 +10,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import REPO
 
 from obtrain.cli import main as cli_main
 from obtrain.config import load_fit_config
 from obtrain.fit import CHECKPOINT, fit
+
+# The repository root (py/train/tests/<file> -> three levels up).
+REPO = Path(__file__).resolve().parents[3]
 
 SYNTH = REPO / "configs" / "train" / "synthetic.toml"
 

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from conftest import REPO
 from synthetic_data import fold_arrays, true_success_probability, write_dataset
 
 import outcome_bottleneck as ob
@@ -27,6 +26,9 @@ from obtrain.export import export_bundle
 from obtrain.fit import fit, load_run
 from obtrain.metrics import within_scene_auc
 from obtrain.score import coverage_metrics, fold_metrics, score_fold
+
+# The repository root (py/train/tests/<file> -> three levels up).
+REPO = Path(__file__).resolve().parents[3]
 
 SIZES = {"train": 4000, "val": 500, "cal": 2000, "test": 64_000}
 
