@@ -3,6 +3,8 @@
 #   make test    set up everything a fresh machine lacks, lint, cargo test, pytest
 #   make lint    rustfmt, clippy -D warnings, ruff, mypy
 #   make bench   the benchmarks that print JSON lines (bench/*.py) and criterion
+#   make demo    corpus, CPU training, bundle, node + closed loop over 100 scenes,
+#                summary and plots under runs/demo/ (about 15 minutes on 2 cores)
 #
 # Nothing is installed by hand: `make` creates .venv (torch included, about
 # 5.5 GB, installed once and reused), installs the Debian packages that headless
@@ -23,7 +25,7 @@ PY_SOURCES := py/train/src py/sim/src crates/python/python tests bench
 DEPS_STAMP := $(VENV)/.deps-stamp
 PKGS_STAMP := $(VENV)/.pkgs-stamp
 
-.PHONY: all setup apt venv bindings packages lint fmt test test-rust test-py bench clean
+.PHONY: all setup apt venv bindings packages lint fmt test test-rust test-py bench demo clean
 
 all: test
 
@@ -76,6 +78,28 @@ test: setup lint test-rust test-py
 bench: setup
 	$(PY) bench/head_vs_torch.py
 	cargo bench -p outcome-head --bench head
+
+DEMO := runs/demo
+DEMO_SCENES ?= 100
+
+# Every step is rerun (the corpus resumes); `rm -rf runs/demo` starts over.
+demo: setup
+	cargo build --release -p decision-node
+	mkdir -p $(DEMO)
+	$(VENV)/bin/obsim generate --config configs/sim/demo.toml --out $(DEMO)/corpus --workers 2 --quiet
+	$(VENV)/bin/obtrain fit --data $(DEMO)/corpus --config configs/train/demo.toml --out $(DEMO)/run \
+	  --threads 2 --no-progress
+	$(VENV)/bin/obtrain export --run $(DEMO)/run --out $(DEMO)/bundle
+	$(VENV)/bin/obtrain calibrate --bundle $(DEMO)/bundle --data $(DEMO)/corpus --protocol selected-action \
+	  --alpha 0.2
+	rm -f $(DEMO)/decisions.mcap
+	$(VENV)/bin/obsim closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
+	  --scenes $(DEMO_SCENES) --seed 0 --spawn-node target/release/decision-node \
+	  --node-config configs/node.toml --node-log $(DEMO)/decisions.mcap --out $(DEMO)/closed_loop.json --quiet \
+	  | tee $(DEMO)/summary.txt
+	target/release/decision-node inspect $(DEMO)/decisions.mcap | tee -a $(DEMO)/summary.txt
+	target/release/decision-node replay $(DEMO)/decisions.mcap --bundle $(DEMO)/bundle | tee -a $(DEMO)/summary.txt
+	$(PY) -m obsim.demo_plots $(DEMO)/closed_loop.json $(DEMO)
 
 clean:
 	cargo clean

@@ -93,3 +93,9 @@ def test_closed_loop_four_scenes_against_a_real_node(node_bin: Path, tmp_path: P
     assert info["complete"] is True and info["decisions"] == summary["latents"]
     assert info["verdicts"]["act"] == len(acted) and info["verdicts"]["sense"] == summary["sense_count"]
     assert info["feedback_applied"] == len(acted) and info["rejects"] == {}
+
+    from obsim.demo_plots import plot
+
+    pngs = plot(res, tmp_path / "plots")
+    assert [p.name for p in pngs] == ["s_hist.png", "alpha_trace.png", "outcome_by_verdict.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)

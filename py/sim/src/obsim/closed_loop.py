@@ -21,9 +21,11 @@ is drawn uniformly from the corpus):
 6. **abstain** / rejected: nothing is executed.
 
 Empirical coverage is computed on the acted scenes from the decision's own
-``s`` and ``q_hat`` for the one-per-scene prediction set ``C = {y : score(y)
-<= q_hat}`` with ``score(1) = 1 - s`` and ``score(0) = s``; it is the same
-executed-actions-only quantity as ``decision-node inspect``'s.
+``s`` and ``q_hat`` and the protocol of the bundle's ``calibration.json``:
+for the pairwise protocols the prediction set ``C = {y : score(y) <= q_hat}``
+with ``score(1) = 1 - s`` and ``score(0) = s`` must hold the label, for
+selected-action the executed grasp must succeed (:func:`covered`); it is the
+same executed-actions-only quantity as ``decision-node inspect``'s.
 
 ``--spawn-node BIN`` starts ``BIN run --bundle ... --config ... --prefix ...
 --log ...`` itself, waits for its ready line and its services, and stops it
@@ -103,8 +105,15 @@ class SceneRecord:
     latency_ms: list[float] = field(default_factory=list)
 
 
-def covered(success: bool, s: float, q_hat: float) -> bool:
-    """Whether the observed label lies in the one-per-scene prediction set of s at q_hat."""
+def covered(success: bool, s: float, q_hat: float, protocol: str = "one-per-scene") -> bool:
+    """Whether an executed action's outcome is covered, as the node's ``err_t`` counts it.
+
+    Pairwise protocols (one-per-scene, all-pairs): the label lies in the
+    prediction set ``{y : score(y) <= q_hat}`` of s. Selected-action: every
+    accepted candidate should succeed, so covered means success.
+    """
+    if protocol == "selected-action":
+        return success
     score = 1.0 - s if success else s
     return score <= q_hat
 
@@ -183,6 +192,10 @@ class ClosedLoop:
         if not 1 <= views <= cfg.camera.count:
             raise ClosedLoopError(f"--views must be in 1..={cfg.camera.count}, got {views}")
         self.views = views
+        cal = bundle / "calibration.json"
+        self.protocol = (
+            str(json.loads(cal.read_text()).get("protocol", "one-per-scene")) if cal.exists() else ""
+        )
         self.gen = SceneGenerator(corpus, cfg)
         self._torch = torch
         self.seq = 0
@@ -290,14 +303,14 @@ class ClosedLoop:
             )
             rec.executed, rec.executable = True, result.executable
             rec.success, rec.slip_m, rec.margin = result.success, result.slip_m, margin
-            rec.covered = covered(result.success, rec.s, rec.q_hat)
+            rec.covered = covered(result.success, rec.s, rec.q_hat, self.protocol)
             self.svc.send_feedback(feedback(int(d.seq), index, int(result.success), margin, result.slip_m))
             rec.feedback_seq = int(d.seq)
         sm.park_gripper()
         return rec
 
 
-def summarise(records: list[SceneRecord]) -> dict[str, Any]:
+def summarise(records: list[SceneRecord], protocol: str = "one-per-scene") -> dict[str, Any]:
     """The closed loop's rates (None where a rate has no denominator)."""
     n = len(records)
     acted = [r for r in records if r.verdict == "act"]
@@ -311,6 +324,7 @@ def summarise(records: list[SceneRecord]) -> dict[str, Any]:
     lat = [x for r in records for x in r.latency_ms]
     return {
         "scenes": n,
+        "protocol": protocol,
         "latents": sum(len(r.latents) for r in records),
         "acted": len(acted),
         "abstained": len(abstained),
@@ -341,7 +355,7 @@ def summary_text(s: dict[str, Any]) -> str:
         f"  abstention rate     {_fmt(s['abstention_rate'])}  ({s['abstained']} scenes; "
         f"{s['rejected']} rejected)",
         f"  success when acting {_fmt(s['success_when_acting'])}",
-        f"  empirical coverage  {_fmt(s['empirical_coverage'])}  (executed actions, one-per-scene set)",
+        f"  empirical coverage  {_fmt(s['empirical_coverage'])}  (executed actions, {s['protocol']})",
         f"  final alpha_t       {_fmt(s['final_alpha_t'])}",
         f"  round trip ms       p50 {_fmt(s['round_trip_ms_p50'])}  p99 {_fmt(s['round_trip_ms_p99'])}",
     ]
@@ -393,6 +407,7 @@ def run_closed_loop(
     node_rc: int | None = None
     node_stderr = ""
     records: list[SceneRecord] = []
+    protocol = ""
     t0 = time.perf_counter()
     try:
         svc = Services(prefix)
@@ -403,6 +418,7 @@ def run_closed_loop(
                 f"{e}: start `decision-node run --prefix {prefix}` or pass --spawn-node"
             ) from None
         loop = ClosedLoop(bundle, cfg, corpus, seed, svc, views, node_candidates, timeout_s)
+        protocol = loop.protocol
         try:
             for i in range(scenes):
                 records.append(loop.scene(i))
@@ -424,7 +440,7 @@ def run_closed_loop(
     if node is not None and node_rc != 0:
         raise ClosedLoopError(f"decision-node exited with status {node_rc}: {node_stderr.strip()}")
     result: dict[str, Any] = {
-        "summary": summarise(records),
+        "summary": summarise(records, protocol),
         "seconds": time.perf_counter() - t0,
         "bundle": str(bundle),
         "prefix": prefix,
