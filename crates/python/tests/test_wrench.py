@@ -229,14 +229,12 @@ def _exact_batch(args: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) 
 
 
 def test_accuracy_against_exact_inradius(gripper: wrench.Gripper) -> None:
-    """2,000 random grasps: the support-function epsilon against qhull's
+    """10,000 random grasps: the support-function epsilon against qhull's
     exact 6-D inradius of the same wrenches. It is an upper bound where the
     origin is inside, positive wherever the exact value is, and its error
-    quantiles are bounded at the values measured on 10,000 grasps in
-    docs/wrench.md (the test draws a fifth of them to keep `make test` short;
-    `bench/wrench_vs_python.py` and the doc use the full 10,000)."""
+    quantiles are bounded at the values measured in docs/wrench.md."""
     bench = _bench()
-    states, actions = bench.random_grasps(2_000, seed=11)
+    states, actions = bench.random_grasps(10_000, seed=11)
     eps = wrench.evaluate(states, actions, gripper)["margin"]
     touching = np.isfinite(eps)
     assert touching.mean() > 0.8
@@ -251,7 +249,7 @@ def test_accuracy_against_exact_inradius(gripper: wrench.Gripper) -> None:
     for j in np.flatnonzero(touching):
         scale[j] = np.linalg.norm(wrench.wrenches(states[j], actions[j], gripper)[0], axis=1).max()
     pos = touching & (exact > 1e-9)
-    assert pos.sum() > 800
+    assert pos.sum() > 4000
     assert np.all(eps[pos] >= exact[pos] - 1e-9), "a subset of directions cannot undercut the inradius"
     assert np.all(eps[pos] > 0)
     rel = (eps[pos] - exact[pos]) / exact[pos]
