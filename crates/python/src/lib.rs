@@ -8,6 +8,7 @@
 use pyo3::prelude::*;
 
 mod conformal;
+mod convert;
 mod head;
 mod wrench;
 

@@ -8,7 +8,7 @@
 //! through the one Rust implementation of `J_N`, rank and kernel.
 
 use numpy::ndarray::{Array1, Array2};
-use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArrayDyn};
+use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -18,6 +18,8 @@ use wrench::{
     ACTION_DIM, AnalyticProbeMap as RsProbe, Error, GraspAction, GraspContacts, GraspEvaluation, GripperConfig,
     Jacobian, JacobianOptions, ObbMethod, ObjectState, ProbeMap, STATE_DIM,
 };
+
+use crate::convert::floats;
 
 create_exception!(outcome_bottleneck.wrench, WrenchError, PyValueError, "Base class of every wrench error.");
 create_exception!(
@@ -105,19 +107,6 @@ fn to_py(e: Error) -> PyErr {
 
 fn shape_err(what: &str, shape: &[usize]) -> PyErr {
     ShapeMismatchError::new_err(format!("{what}: got shape {shape:?}"))
-}
-
-/// A float64/float32 numpy array (any shape) as (shape, f64 values).
-fn floats(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(Vec<usize>, Vec<f64>)> {
-    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, f64>>() {
-        let v = a.as_array();
-        return Ok((v.shape().to_vec(), v.iter().copied().collect()));
-    }
-    if let Ok(a) = obj.extract::<PyReadonlyArrayDyn<'_, f32>>() {
-        let v = a.as_array();
-        return Ok((v.shape().to_vec(), v.iter().map(|&x| f64::from(x)).collect()));
-    }
-    Err(PyTypeError::new_err(format!("{name} must be a float64 or float32 numpy array")))
 }
 
 fn method_name(m: ObbMethod) -> &'static str {
