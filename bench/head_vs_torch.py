@@ -37,7 +37,7 @@ import torch
 
 import outcome_bottleneck as ob
 from obtrain.config import HeadConfig, config_hash
-from obtrain.export import export_head, fresh_head
+from obtrain.export import export_head, fresh_head, load_head_bundle
 
 K, N_A, D = 32, 8, 64
 
@@ -59,7 +59,7 @@ def main() -> int:
             bundle = Path(tmp) / "bundle"
             export_head(fresh_head(HeadConfig(latent_dim=D), seed=13), bundle, config_hash({"bench": 1}))
         rust = ob.Head.load(bundle)
-        model = _torch_from_bundle(bundle)
+        model = load_head_bundle(bundle)
 
     rng = np.random.default_rng(0)
     z = rng.standard_normal((K, rust.latent_dim)).astype(np.float32)
@@ -110,24 +110,6 @@ def main() -> int:
         )
     )
     return 0
-
-
-def _torch_from_bundle(bundle: Path) -> torch.nn.Module:
-    from safetensors.torch import load_file
-
-    from obtrain.head import OutcomeHead
-
-    spec = json.loads((bundle / "head.json").read_text())
-    config = HeadConfig(
-        latent_dim=spec["latent_dim"],
-        hidden=spec["hidden"],
-        action_layers=tuple(spec["action_layers"]),
-        trunk_layers=tuple(spec["trunk_layers"]),
-    )
-    model = OutcomeHead(config)
-    model.load_state_dict(load_file(str(bundle / "head.safetensors")), strict=False)
-    model.set_action_normalisation(torch.tensor(spec["action_mean"]), torch.tensor(spec["action_std"]))
-    return model.eval()
 
 
 if __name__ == "__main__":

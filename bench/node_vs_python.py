@@ -30,9 +30,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 
-from obtrain.config import HeadConfig
+from obtrain.export import load_head_bundle
 from obtrain.head import OutcomeHead
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,18 +39,8 @@ K, N_A = 32, 8
 
 
 def load_head(bundle: Path) -> tuple[OutcomeHead, int]:
-    spec = json.loads((bundle / "head.json").read_text())
-    cfg = HeadConfig(
-        latent_dim=spec["latent_dim"],
-        hidden=spec["hidden"],
-        action_layers=tuple(spec["action_layers"]),
-        trunk_layers=tuple(spec["trunk_layers"]),
-    )
-    model = OutcomeHead(cfg)
-    model.load_state_dict(load_file(str(bundle / "head.safetensors")), strict=False)
-    model.set_action_normalisation(torch.tensor(spec["action_mean"]), torch.tensor(spec["action_std"]))
-    model.eval()
-    return model, int(spec["latent_dim"])
+    model = load_head_bundle(bundle)
+    return model, model.config.latent_dim
 
 
 def rho(rng: np.random.Generator, n: int) -> np.ndarray:

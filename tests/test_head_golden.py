@@ -16,8 +16,8 @@ import torch
 from safetensors.numpy import load_file
 
 import outcome_bottleneck as ob
-from obtrain.config import HeadConfig
 from obtrain.distributions import success_moments
+from obtrain.export import load_head_bundle
 from obtrain.head import OutcomeHead
 
 VECTORS = Path(__file__).resolve().parent / "vectors" / "head"
@@ -26,21 +26,7 @@ TOL = 1e-5
 
 
 def torch_head(bundle: Path) -> OutcomeHead:
-    from safetensors.torch import load_file as load_torch
-
-    spec = json.loads((bundle / "head.json").read_text())
-    model = OutcomeHead(
-        HeadConfig(
-            latent_dim=spec["latent_dim"],
-            hidden=spec["hidden"],
-            action_layers=tuple(spec["action_layers"]),
-            trunk_layers=tuple(spec["trunk_layers"]),
-        )
-    )
-    missing, unexpected = model.load_state_dict(load_torch(str(bundle / "head.safetensors")), strict=False)
-    assert set(missing) == {"action_mean", "action_std"} and not unexpected
-    model.set_action_normalisation(torch.tensor(spec["action_mean"]), torch.tensor(spec["action_std"]))
-    return model.eval()
+    return load_head_bundle(bundle)
 
 
 @pytest.mark.parametrize("case", CASES)

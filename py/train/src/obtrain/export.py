@@ -77,11 +77,46 @@ def export_head(
 ) -> Path:
     """Writes the head files and refreshes the bundle manifest; returns ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    save_file(head_tensors(model), str(out_dir / "head.safetensors"))
-    spec = head_spec(model, config_hash)
-    (out_dir / "head.json").write_text(json.dumps(spec, indent=2) + "\n")
+    write_head_files(model, out_dir, config_hash)
     write_manifest(out_dir, dataset_manifest_hash)
     return out_dir
+
+
+def write_head_files(model: OutcomeHead, out_dir: Path, config_hash: str) -> None:
+    """``head.safetensors`` + ``head.json`` of ``model`` into an existing bundle folder."""
+    save_file(head_tensors(model), str(out_dir / "head.safetensors"))
+    (out_dir / "head.json").write_text(json.dumps(head_spec(model, config_hash), indent=2) + "\n")
+
+
+def _head_config(d: dict[str, Any]) -> HeadConfig:
+    """The head layout recorded in a checkpoint's ``head_config`` or a bundle's ``head.json``."""
+    return HeadConfig(
+        latent_dim=d["latent_dim"],
+        action_dim=d["action_dim"],
+        hidden=d["hidden"],
+        action_layers=tuple(d["action_layers"]),
+        trunk_layers=tuple(d["trunk_layers"]),
+        activation=d["activation"],
+    )
+
+
+def load_head_bundle(bundle: Path) -> OutcomeHead:
+    """The PyTorch head of an exported bundle (the inverse of :func:`write_head_files`), in eval mode.
+
+    Refuses a ``head.safetensors`` whose tensor names differ from the layout in
+    ``head.json``; the action normalisation comes from ``head.json``.
+    """
+    from safetensors.torch import load_file
+
+    spec = json.loads((bundle / "head.json").read_text())
+    model = OutcomeHead(_head_config(spec))
+    missing, unexpected = model.load_state_dict(load_file(str(bundle / "head.safetensors")), strict=False)
+    if set(missing) != {"action_mean", "action_std"} or unexpected:
+        raise ValueError(
+            f"{bundle}: head tensors do not match head.json (missing {missing}, unexpected {unexpected})"
+        )
+    model.set_action_normalisation(torch.tensor(spec["action_mean"]), torch.tensor(spec["action_std"]))
+    return model.eval()
 
 
 def fresh_head(config: HeadConfig, seed: int, randomise_normalisation: bool = True) -> OutcomeHead:
@@ -106,16 +141,7 @@ def load_checkpoint(path: Path) -> tuple[OutcomeHead, str]:
     for key in ("head_config", "head_state"):
         if key not in ckpt:
             raise ValueError(f"{path}: checkpoint lacks {key!r}")
-    cfg = ckpt["head_config"]
-    config = HeadConfig(
-        latent_dim=cfg["latent_dim"],
-        action_dim=cfg["action_dim"],
-        hidden=cfg["hidden"],
-        action_layers=tuple(cfg["action_layers"]),
-        trunk_layers=tuple(cfg["trunk_layers"]),
-        activation=cfg["activation"],
-    )
-    model = OutcomeHead(config)
+    model = OutcomeHead(_head_config(ckpt["head_config"]))
     model.load_state_dict(ckpt["head_state"])
     return model, str(ckpt.get("config_hash", ""))
 
@@ -146,8 +172,7 @@ def export_bundle(run: Path, out_dir: Path) -> Path:
     if stale.exists():  # a calibration of another model must not ride along
         stale.unlink()
     chash = str(ckpt["config_hash"])
-    save_file(head_tensors(model.head), str(out_dir / "head.safetensors"))
-    (out_dir / "head.json").write_text(json.dumps(head_spec(model.head, chash), indent=2) + "\n")
+    write_head_files(model.head, out_dir, chash)
     export_encoder(
         model.encoder, out_dir, chash, point_estimate=config.train.deterministic or config.train.constant_z
     )
