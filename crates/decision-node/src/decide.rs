@@ -294,9 +294,21 @@ impl Engine {
         (self.counts.rejects_total, *c)
     }
 
-    fn remember(&mut self, seq: u64, entry: Remembered) {
+    /// Keeps what feedback on the decision `msg` will need: the executed
+    /// action's s and the filter level the decision used.
+    fn remember(&mut self, msg: &DecisionMsg, verdict: Verdict, q_hat: f64, alpha_t: f64) {
         self.generation += 1;
-        let entry = Remembered { generation: self.generation, ..entry };
+        let seq = msg.seq;
+        let entry = Remembered {
+            scene_id: msg.scene_id,
+            verdict,
+            action_index: msg.action_index,
+            s_exec: msg.s,
+            q_hat,
+            alpha_t,
+            feedback_seen: false,
+            generation: self.generation,
+        };
         self.decisions.insert(seq, entry);
         self.order.push_back((seq, self.generation));
         while self.order.len() > self.cfg.node.decision_memory {
@@ -354,19 +366,7 @@ impl Engine {
             msg.n_cand = m.n_cand;
             self.counts.verdicts[Verdict::Rejected as usize] += 1;
             let (count_total, count_code) = self.count_reject(rej.code);
-            self.remember(
-                m.seq,
-                Remembered {
-                    scene_id: m.scene_id,
-                    verdict: Verdict::Rejected,
-                    action_index: -1,
-                    s_exec: 0.0,
-                    q_hat: filter.q_hat,
-                    alpha_t: filter.alpha_t,
-                    feedback_seen: false,
-                    generation: 0,
-                },
-            );
+            self.remember(&msg, Verdict::Rejected, filter.q_hat, filter.alpha_t);
             let record = DecisionRecord {
                 seq: m.seq,
                 scene_id: m.scene_id,
@@ -450,19 +450,7 @@ impl Engine {
             msg.action.copy_from_slice(&scored.cand[j * ACTION_DIM..(j + 1) * ACTION_DIM]);
         }
         self.counts.verdicts[verdict as usize] += 1;
-        self.remember(
-            m.seq,
-            Remembered {
-                scene_id: m.scene_id,
-                verdict,
-                action_index: msg.action_index,
-                s_exec: msg.s,
-                q_hat: filter.q_hat,
-                alpha_t: filter.alpha_t,
-                feedback_seen: false,
-                generation: 0,
-            },
-        );
+        self.remember(&msg, verdict, filter.q_hat, filter.alpha_t);
         let record = DecisionRecord {
             seq: m.seq,
             scene_id: m.scene_id,
