@@ -106,6 +106,45 @@ def _baseline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _acquisition(args: argparse.Namespace) -> int:
+    import torch
+
+    from obtrain.acquisition import load_acquisition_config, train_and_export
+
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    result = train_and_export(args.bundle, args.data, load_acquisition_config(args.config))
+    r = result.report
+    print(
+        f"acquisition: {r['rows']} rows ({r['scenes']} scenes x {r['n_viewpoints']} viewpoints), "
+        f"train MSE {r['train_mse']:.3e} (R^2 {r['train_r2']}), IG_true rms {r['target_rms']:.3e}, "
+        f"{100 * r['negative_target_fraction']:.1f}% negative -> {args.bundle}"
+    )
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from obtrain.experiments import parse_experiments, run_experiments
+
+    cfg: dict[str, object] = {}
+    if args.config is not None:
+        from obtrain.experiments.study import load_study_config
+
+        cfg.update(load_study_config(args.config).eval)
+    if args.runs_dir is not None:
+        cfg["runs_dir"] = str(args.runs_dir)
+    if args.synthetic_data is not None:
+        cfg["synthetic_data"] = str(args.synthetic_data)
+    if args.synthetic_run is not None:
+        cfg["synthetic_run"] = str(args.synthetic_run)
+    if args.bootstrap is not None:
+        cfg["bootstrap"] = args.bootstrap
+    results = run_experiments(args.run, args.data, parse_experiments(args.experiments), args.out, cfg)
+    for exp in results:
+        print(f"eval: {exp} -> {args.out / (exp + '.json')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="obtrain", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -148,6 +187,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--k", type=int, default=8, help="latent samples K")
     p.set_defaults(func=_calibrate)
 
+    p = sub.add_parser(
+        "acquisition", help="train alpha_omega (Eq. acq) on the training fold's look-ahead into a bundle"
+    )
+    p.add_argument("--bundle", type=Path, required=True, help="bundle folder (head + encoder)")
+    p.add_argument("--data", type=Path, required=True, help="MuJoCo dataset folder (stored ring views)")
+    p.add_argument(
+        "--config", type=Path, default=None, help="TOML with [acquisition] (configs/train/acquisition.toml)"
+    )
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.set_defaults(func=_acquisition)
+
     p = sub.add_parser("score", help="score a fold through the Rust head; metrics as JSON")
     p.add_argument("--bundle", type=Path, required=True)
     p.add_argument("--data", type=Path, required=True)
@@ -157,6 +207,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="metrics JSON file")
     p.add_argument("--scores-out", type=Path, default=None, help="npz of s, v, mu, logvar")
     p.set_defaults(func=_score)
+
+    p = sub.add_parser("eval", help="the study's experiments E1-E9: results/<EN>.json and PNG figures")
+    p.add_argument(
+        "--run", type=Path, required=True, help="run folder (checkpoint.pt) or bundle of the model"
+    )
+    p.add_argument("--data", type=Path, required=True, help="dataset folder (test/cal folds)")
+    p.add_argument("--experiments", default="E1,E2,E3", help="comma-separated ids, or 'all'")
+    p.add_argument("--out", type=Path, default=Path("results"), help="results folder")
+    p.add_argument("--config", type=Path, default=None, help="study config (configs/study/*.toml): [eval]")
+    p.add_argument("--runs-dir", type=Path, default=None, help="folder of variant runs (DIR/<variant>)")
+    p.add_argument("--synthetic-data", type=Path, default=None, help="obsim synthetic corpus (E3)")
+    p.add_argument("--synthetic-run", type=Path, default=None, help="run/bundle trained on it (E3)")
+    p.add_argument("--bootstrap", type=int, default=None, help="bootstrap resamples (0 = no intervals)")
+    p.set_defaults(func=_eval)
 
     p = sub.add_parser("baseline", help="random / majority baselines on a fold")
     p.add_argument("--kind", choices=("random", "majority"), required=True)
@@ -171,11 +235,20 @@ def main(argv: list[str] | None = None) -> int:
     from obtrain.config import ConfigError
     from obtrain.data import DatasetError
     from obtrain.encoder import EncoderLoadError, InitWeightsError
+    from obtrain.experiments import UnknownExperimentError
+    from obtrain.experiments.common import ExperimentInputError
 
     args = build_parser().parse_args(argv)
     try:
         code: int = args.func(args)
-    except (ConfigError, DatasetError, InitWeightsError, EncoderLoadError) as exc:
+    except (
+        ConfigError,
+        DatasetError,
+        InitWeightsError,
+        EncoderLoadError,
+        UnknownExperimentError,
+        ExperimentInputError,
+    ) as exc:
         print(f"obtrain {args.command}: {exc}", file=sys.stderr)
         return 2
     return code

@@ -1,0 +1,182 @@
+"""Outcome-space ambiguity U(o) and the true information gain IG_true(b) (docs/sensing.md).
+
+Paper, "One Outcome Model for Sensing and Adaptation":
+
+- Eq. ambiguity: ``U(o) = mean_a v(o, a)`` over the scene's candidates, one
+  scalar per scene (never reduced over a batch); ``v`` is the mixture
+  variance of Eq. svar (divisor K) computed by the Rust head
+  (``outcome_bottleneck.Head.mixture``): this module never re-implements the
+  mixture.
+- Eq. ig, in simulation: ``IG_true(b) = U(o_0) - U(o_0 ∪ o_b)`` with ``o_b``
+  the stored ring view ``b`` (rendered from the true state) and ``o_0 ∪ o_b``
+  re-encoded by the bundle's encoder, whose fusion (mean of per-view
+  features) is inside the encoder. Negative gains are kept (DESIGN §8
+  ``ig_not_clipped``).
+
+Monte-Carlo draws: U of scene ``i`` uses the ChaCha20 stream ``2 i + draw`` of
+the given seed, ``draw = SELECTION_DRAW`` (0) to select a viewpoint and
+``SCORING_DRAW`` (1) to score it (DESIGN §8 ``independent_scoring``). Within one
+draw every view set of the scene shares the same stream (common random
+numbers: the same standard normals eps_k scale each latent), so a view set that
+leaves the latent unchanged gains exactly 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+import outcome_bottleneck as ob
+from obtrain.data import Fold
+from obtrain.encoder import POINT_LOGVAR, Encoder
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+#: The draw that selects a viewpoint (stream 2 i) and the independent one that scores it (stream 2 i + 1).
+SELECTION_DRAW, SCORING_DRAW = 0, 1
+
+
+def mc_stream(scene_index: int, draw: int) -> int:
+    """The ChaCha20 stream of scene ``scene_index`` for ``draw`` (docs/sensing.md)."""
+    if draw not in (SELECTION_DRAW, SCORING_DRAW):
+        raise ValueError(f"draw must be {SELECTION_DRAW} (selection) or {SCORING_DRAW} (scoring), got {draw}")
+    if scene_index < 0:
+        raise ValueError(f"scene_index must be >= 0, got {scene_index}")
+    return 2 * scene_index + draw
+
+
+def ambiguity(head: ob.Head, mu: F32, logvar: F32, actions: F32, k: int, seed: int, stream: int) -> float:
+    """U(o) of one scene (Eq. ambiguity): the mean over ``actions`` of the Rust mixture variance."""
+    mix = head.mixture(mu, logvar, actions, k, seed, stream)
+    return float(np.mean(np.asarray(mix.v, dtype=np.float64)))
+
+
+@dataclass(frozen=True)
+class Lookahead:
+    """Encoded view sets of S scenes with V ring views: ``o_0`` alone and ``o_0 ∪ o_b`` for every b."""
+
+    first: int
+    mu0: F32  # (S, d)
+    logvar0: F32  # (S, d)
+    mu: F32  # (S, V, d): view set {first, b}
+    logvar: F32  # (S, V, d)
+
+    @property
+    def n_scenes(self) -> int:
+        return int(self.mu0.shape[0])
+
+    @property
+    def n_viewpoints(self) -> int:
+        return int(self.mu.shape[1])
+
+
+@torch.no_grad()
+def encode_lookahead(encoder: Encoder, views: torch.Tensor, first: int = 0) -> Lookahead:
+    """Look-ahead latents of a batch of scenes: ``views`` (B, V, *view_shape), raw encoder input.
+
+    The view set ``{first, b}`` is passed to the encoder as a 2-view set (the
+    encoder fuses inside); for ``b == first`` it is the first view twice, whose
+    mean of features equals the single view's, so ``o_0 ∪ o_0 = o_0`` exactly.
+    """
+    if views.dim() < 3:
+        raise ValueError(f"views must be (B, V, *view_shape), got shape {tuple(views.shape)}")
+    b, v = int(views.shape[0]), int(views.shape[1])
+    if not 0 <= first < v:
+        raise ValueError(f"first view {first} is not one of the {v} views")
+    mu0, lv0 = encoder(views[:, first : first + 1])
+    pairs = torch.stack([views[:, first : first + 1].expand_as(views), views], dim=2)  # (B, V, 2, ...)
+    mu, lv = encoder(pairs.reshape(b * v, 2, *views.shape[2:]))
+    if encoder.point_estimate:
+        lv0, lv = torch.full_like(lv0, POINT_LOGVAR), torch.full_like(lv, POINT_LOGVAR)
+    d = int(mu0.shape[-1])
+    return Lookahead(
+        first=first,
+        mu0=mu0.float().numpy().astype(np.float32),
+        logvar0=lv0.float().numpy().astype(np.float32),
+        mu=mu.float().numpy().astype(np.float32).reshape(b, v, d),
+        logvar=lv.float().numpy().astype(np.float32).reshape(b, v, d),
+    )
+
+
+def lookahead_fold(encoder: Encoder, fold: Fold, first: int = 0, batch_size: int = 16) -> Lookahead:
+    """:func:`encode_lookahead` over every scene of an image fold (its stored ring views)."""
+    if encoder.config.encoder == "state_mlp":
+        raise ValueError("the privileged-state encoder has no views to acquire")
+    parts: list[Lookahead] = []
+    for start in range(0, fold.n_scenes, batch_size):
+        idx = np.arange(start, min(start + batch_size, fold.n_scenes))
+        parts.append(encode_lookahead(encoder, fold.observations(idx), first))
+    return Lookahead(
+        first=first,
+        mu0=np.concatenate([p.mu0 for p in parts]),
+        logvar0=np.concatenate([p.logvar0 for p in parts]),
+        mu=np.concatenate([p.mu for p in parts]),
+        logvar=np.concatenate([p.logvar for p in parts]),
+    )
+
+
+def scene_ambiguities(
+    head: ob.Head,
+    mu0: F32,
+    logvar0: F32,
+    mu: F32,
+    logvar: F32,
+    actions: F32,
+    k: int,
+    seed: int,
+    stream: int,
+) -> tuple[float, F64]:
+    """(U(o_0), U(o_0 ∪ o_b) for every b) of one scene, all on the same ChaCha stream."""
+    u0 = ambiguity(head, mu0, logvar0, actions, k, seed, stream)
+    u = np.array([ambiguity(head, mu[b], logvar[b], actions, k, seed, stream) for b in range(mu.shape[0])])
+    return u0, u
+
+
+def ig_true(u0: float | F64, u_fused: F64) -> F64:
+    """IG_true(b) = U(o_0) - U(o_0 ∪ o_b) (Eq. ig). Not clipped: a view can worsen the spread."""
+    u0_arr = np.asarray(u0, dtype=np.float64)
+    if u0_arr.ndim == 1:
+        u0_arr = u0_arr[:, None]
+    out: F64 = u0_arr - np.asarray(u_fused, dtype=np.float64)
+    return out
+
+
+def fold_ambiguities(
+    head: ob.Head, la: Lookahead, actions: F32, k: int, seed: int, draw: int
+) -> tuple[F64, F64]:
+    """(U_0 (S,), U_fused (S, V)) of every scene; scene i on stream ``mc_stream(i, draw)``."""
+    if actions.shape[0] != la.n_scenes:
+        raise ValueError(f"{actions.shape[0]} candidate sets for {la.n_scenes} scenes")
+    u0 = np.empty(la.n_scenes)
+    u = np.empty((la.n_scenes, la.n_viewpoints))
+    for i in range(la.n_scenes):
+        u0[i], u[i] = scene_ambiguities(
+            head,
+            la.mu0[i],
+            la.logvar0[i],
+            la.mu[i],
+            la.logvar[i],
+            actions[i],
+            k,
+            seed,
+            mc_stream(i, draw),
+        )
+    return u0, u
+
+
+__all__ = [
+    "SCORING_DRAW",
+    "SELECTION_DRAW",
+    "Lookahead",
+    "ambiguity",
+    "encode_lookahead",
+    "fold_ambiguities",
+    "ig_true",
+    "lookahead_fold",
+    "mc_stream",
+    "scene_ambiguities",
+]
