@@ -61,6 +61,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--timeout", type=float, default=30.0, help="bounded waits, seconds (default 30)")
     c.add_argument("--threads", type=int, default=1, help="torch threads of the encoder (default 1)")
     c.add_argument("--quiet", action="store_true", help="no per-scene lines on stderr")
+    c.add_argument(
+        "--probe-feedback",
+        action="store_true",
+        help="send feedback with the PROBE flag (the node assimilates it, Eq. tta; docs/sensing.md)",
+    )
     return p
 
 
@@ -87,6 +92,7 @@ def _closed_loop(args: argparse.Namespace) -> None:
             timeout_s=args.timeout,
             threads=args.threads,
             progress=not args.quiet,
+            probe_feedback=args.probe_feedback,
         )
     except (ClosedLoopError, ValueError) as e:
         raise ConfigError(str(e)) from None

@@ -12,12 +12,15 @@ is drawn uniformly from the corpus):
    samples from its rho);
 3. wait (bounded) for the DecisionMsg;
 4. **sense**: render the named viewpoint, add it to the view set, re-encode the
-   fused set and publish a new latent for the same scene (next ``seq``); the
-   node's per-scene budget ends this, and a node that keeps sensing past the
-   camera count is an error;
+   fused set and publish a new latent for the same scene (next ``seq``) with
+   LatentMsg ``flags`` bit 1 ``SENSE_RESPONSE`` (docs/sensing.md); the node's
+   per-scene budget ends this, and a node that keeps sensing past the camera
+   count is an error;
 5. **act**: execute the chosen grasp with the simulation tier's rollout
    (:class:`obsim.rollout.GraspExecutor`) and send FeedbackMsg (success, slip,
-   and the analytic tier's wrench margin of the executed grasp);
+   and the analytic tier's wrench margin of the executed grasp); with
+   ``--probe-feedback`` the FeedbackMsg carries ``flags`` bit 0 ``PROBE`` (the
+   node assimilates the outcome by Eq. tta and persists the scene's latent);
 6. **abstain** / rejected: nothing is executed.
 
 Empirical coverage is computed on the acted scenes from the decision's own
@@ -54,6 +57,8 @@ from obsim.config import SimConfig
 from obsim.msg import (
     MAX_CAND,
     MAX_LATENT_DIM,
+    PROBE,
+    SENSE_RESPONSE,
     VERDICT_ACT,
     VERDICT_NAMES,
     VERDICT_SENSE,
@@ -81,6 +86,8 @@ class SceneRecord:
     n_cand: int
     latents: list[int] = field(default_factory=list)
     """The seq of every latent sent for the scene, in order."""
+    latent_flags: list[int] = field(default_factory=list)
+    """The LatentMsg ``flags`` of each of those latents (``SENSE_RESPONSE`` after a sense verdict)."""
     views: list[int] = field(default_factory=list)
     """The ring cameras of the final view set."""
     verdicts: list[str] = field(default_factory=list)
@@ -169,6 +176,7 @@ class ClosedLoop:
         views: int = 1,
         node_candidates: bool = False,
         timeout_s: float = 30.0,
+        probe_feedback: bool = False,
     ) -> None:
         import torch
 
@@ -180,6 +188,7 @@ class ClosedLoop:
         self.svc = services
         self.node_candidates = node_candidates
         self.timeout_s = timeout_s
+        self.probe_feedback = probe_feedback
         self.encoder = load_encoder(bundle)
         shape = (4, cfg.camera.height, cfg.camera.width)
         if tuple(self.encoder.input_shape) != shape:
@@ -220,11 +229,16 @@ class ClosedLoop:
         return [float(a) for a in mu[0].tolist()], [float(b) for b in logvar[0].tolist()]
 
     def _decide(
-        self, rec: SceneRecord, mu: list[float], logvar: list[float], cand: list[list[float]]
+        self,
+        rec: SceneRecord,
+        mu: list[float],
+        logvar: list[float],
+        cand: list[list[float]],
+        flags: int = 0,
     ) -> DecisionMsg:
         seq = self.seq
         self.seq += 1
-        msg = latent(seq, rec.scene_id, mu, logvar, cand, view_count=len(rec.views))
+        msg = latent(seq, rec.scene_id, mu, logvar, cand, view_count=len(rec.views), flags=flags)
         t0 = time.perf_counter()
         self.svc.send_latent(msg)
         try:
@@ -237,6 +251,7 @@ class ClosedLoop:
             ) from None
         rec.latency_ms.append(1e3 * (time.perf_counter() - t0))
         rec.latents.append(seq)
+        rec.latent_flags.append(flags)
         rec.verdicts.append(VERDICT_NAMES.get(int(d.verdict), str(d.verdict)))
         return d
 
@@ -266,9 +281,10 @@ class ClosedLoop:
         sm.park_gripper()
         rec.views = list(range(self.views))
         rgb, depth = sm.render_views(rec.views)
+        flags = 0
         while True:
             mu, logvar = self.encode(rgb, depth)
-            d = self._decide(rec, mu, logvar, cand)
+            d = self._decide(rec, mu, logvar, cand, flags)
             if int(d.verdict) != VERDICT_SENSE:
                 break
             if len(rec.views) >= cfg.camera.count:
@@ -282,6 +298,7 @@ class ClosedLoop:
             r1, d1 = sm.render_views([cam])
             rec.views.append(cam)
             rgb, depth = np.concatenate([rgb, r1]), np.concatenate([depth, d1])
+            flags = SENSE_RESPONSE  # the next latent answers this sense verdict
 
         rec.verdict = VERDICT_NAMES.get(int(d.verdict), str(d.verdict))
         rec.s, rec.v, rec.u = float(d.s), float(d.v), float(d.u)
@@ -304,7 +321,10 @@ class ClosedLoop:
             rec.executed, rec.executable = True, result.executable
             rec.success, rec.slip_m, rec.margin = result.success, result.slip_m, margin
             rec.covered = covered(result.success, rec.s, rec.q_hat, self.protocol)
-            self.svc.send_feedback(feedback(int(d.seq), index, int(result.success), margin, result.slip_m))
+            fb_flags = PROBE if self.probe_feedback else 0
+            self.svc.send_feedback(
+                feedback(int(d.seq), index, int(result.success), margin, result.slip_m, flags=fb_flags)
+            )
             rec.feedback_seq = int(d.seq)
         sm.park_gripper()
         return rec
@@ -388,6 +408,7 @@ def run_closed_loop(
     timeout_s: float = 30.0,
     threads: int = 1,
     progress: bool = True,
+    probe_feedback: bool = False,
 ) -> dict[str, Any]:
     """Runs the closed loop; returns ``{"summary", "scenes", ...}`` (also written to ``out``)."""
     import torch
@@ -417,7 +438,7 @@ def run_closed_loop(
             raise ClosedLoopError(
                 f"{e}: start `decision-node run --prefix {prefix}` or pass --spawn-node"
             ) from None
-        loop = ClosedLoop(bundle, cfg, corpus, seed, svc, views, node_candidates, timeout_s)
+        loop = ClosedLoop(bundle, cfg, corpus, seed, svc, views, node_candidates, timeout_s, probe_feedback)
         protocol = loop.protocol
         try:
             for i in range(scenes):
@@ -447,6 +468,7 @@ def run_closed_loop(
         "seed": seed,
         "corpus": corpus,
         "views": views,
+        "probe_feedback": probe_feedback,
         "node_log": str(node_log) if node_log is not None else None,
         "node_stderr": node_stderr.strip() or None,
         "scenes": [asdict(r) for r in records],

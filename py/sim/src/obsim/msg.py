@@ -29,6 +29,13 @@ VERDICT_SENSE = 2
 VERDICT_REJECTED = 3
 VERDICT_NAMES = {0: "act", 1: "abstain", 2: "sense", 3: "rejected"}
 
+#: LatentMsg ``flags`` (docs/sensing.md): the prior was re-encoded after a scene-perturbing probe.
+PRIOR_REENCODED = 1 << 0
+#: LatentMsg ``flags``: the view set extended by the viewpoint the node named in its sense verdict.
+SENSE_RESPONSE = 1 << 1
+#: FeedbackMsg ``flags``: the task continues; assimilate this outcome as a probe (Eq. tta).
+PROBE = 1 << 0
+
 #: Reject codes (codes from 100 answer feedback), as in msg.rs.
 REJECT_CODES = {
     "latent_dim": 1,
@@ -146,12 +153,12 @@ def latent(
 
 
 def feedback(
-    decision_seq: int, scene_id: int, success: int, margin: float = 0.0, slip: float = 0.0
+    decision_seq: int, scene_id: int, success: int, margin: float = 0.0, slip: float = 0.0, flags: int = 0
 ) -> FeedbackMsg:
-    """A FeedbackMsg stamped now."""
+    """A FeedbackMsg stamped now (``flags``: :data:`PROBE` or 0)."""
     f = FeedbackMsg()
     f.decision_seq, f.scene_id, f.stamp_ns = decision_seq, scene_id, time.monotonic_ns()
-    f.success, f.margin, f.slip = success, margin, slip
+    f.success, f.margin, f.slip, f.flags = success, margin, slip, flags
     return f
 
 

@@ -1,0 +1,83 @@
+"""The closed loop's sense path (docs/sensing.md; paper Algorithm 2, the sensing lines).
+
+A scripted stand-in for the decision node's services answers the first latent
+of a scene with a sense verdict naming ring camera 5 and the second with an
+act; the test checks what the sensor side sends: the second latent encodes the
+view set {0, 5} (re-encoded by the fixture encoder, so its latent differs from
+the first), carries LatentMsg flags bit 1 SENSE_RESPONSE, the first carries 0,
+and the feedback carries PROBE only when asked for.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from obsim.closed_loop import ClosedLoop
+from obsim.config import SimConfig, repository_root
+from obsim.msg import (
+    PROBE,
+    SENSE_RESPONSE,
+    VERDICT_ACT,
+    VERDICT_SENSE,
+    DecisionMsg,
+    FeedbackMsg,
+    LatentMsg,
+)
+
+BUNDLE = repository_root() / "tests" / "fixtures" / "bundle-tiny"
+
+
+class ScriptedServices:
+    """Records what the closed loop publishes; answers sense (viewpoint 5), then act (candidate 0)."""
+
+    prefix = "scripted"
+
+    def __init__(self) -> None:
+        self.latents: list[LatentMsg] = []
+        self.feedback: list[FeedbackMsg] = []
+
+    def send_latent(self, msg: LatentMsg) -> None:
+        self.latents.append(LatentMsg.from_buffer_copy(msg))
+
+    def send_feedback(self, msg: FeedbackMsg) -> None:
+        self.feedback.append(FeedbackMsg.from_buffer_copy(msg))
+
+    def wait_decision(self, seq: int, timeout_s: float = 30.0) -> DecisionMsg:
+        d = DecisionMsg()
+        d.seq, d.scene_id = seq, self.latents[-1].scene_id
+        first = len(self.latents) == 1
+        d.verdict = VERDICT_SENSE if first else VERDICT_ACT
+        d.viewpoint = 5 if first else -1
+        d.action_index = -1 if first else 0
+        d.s, d.q_hat = 0.5, 0.5
+        return d
+
+
+@pytest.mark.parametrize("probe_feedback", [False, True])
+def test_sense_response_flag_on_the_re_encoded_latent(tiny_config: SimConfig, probe_feedback: bool) -> None:
+    svc = ScriptedServices()
+    loop = ClosedLoop(BUNDLE, tiny_config, "procedural", 0, svc, probe_feedback=probe_feedback)  # type: ignore[arg-type]
+    try:
+        rec = loop.scene(0)
+    finally:
+        loop.close()
+    assert rec.verdicts == ["sense", "act"] and rec.views == [0, 5]
+    first, second = svc.latents
+    assert first.flags == 0 and first.view_count == 1
+    assert second.flags == SENSE_RESPONSE == 2 and second.view_count == 2
+    assert second.scene_id == first.scene_id and second.seq == first.seq + 1
+    assert rec.latent_flags == [0, SENSE_RESPONSE]
+    d = first.latent_dim
+    mu1, mu2 = np.array(first.mu[:d]), np.array(second.mu[:d])
+    assert np.max(np.abs(mu1 - mu2)) > 1e-4, "the sense response must be re-encoded from the fused view set"
+    assert len(svc.feedback) == 1 and svc.feedback[0].decision_seq == second.seq
+    assert svc.feedback[0].flags == (PROBE if probe_feedback else 0)
+
+
+def test_flag_values_follow_the_contract() -> None:
+    # docs/sensing.md: LatentMsg bit 1 SENSE_RESPONSE, FeedbackMsg bit 0 PROBE.
+    assert (SENSE_RESPONSE, PROBE) == (1 << 1, 1 << 0)
+    assert Path(BUNDLE / "encoder.json").is_file()
