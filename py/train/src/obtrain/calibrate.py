@@ -22,14 +22,36 @@ import json
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 import outcome_bottleneck as ob
 import outcome_bottleneck.conformal
-from obtrain.data import load_dataset
+from obtrain.data import Fold, load_dataset
 from obtrain.export import MANIFEST, bundle_hash, write_manifest
 from obtrain.score import chosen_pairs, score_fold
 
 PROTOCOLS = ("one-per-scene", "all-pairs", "selected-action")
+
+
+def calibration_from_scores(
+    s: npt.NDArray[np.floating], fold: Fold, alpha: float, protocol: str, seed: int = 0
+) -> ob.conformal.Calibration:
+    """The crate's calibration of the scores ``s`` (S, N_a) of a fold under a protocol
+    (module docstring); ``seed`` is the one-per-scene choice seed."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    s = np.asarray(s, dtype=np.float64)
+    conf = ob.conformal
+    if protocol == "one-per-scene":
+        scenes, cand = chosen_pairs(fold, seed)
+        unit = conf.scores(s[scenes, cand], fold.success[scenes, cand])
+        return conf.Calibration.from_scores("one-per-scene", unit, alpha)
+    if protocol == "all-pairs":
+        m = fold.executable
+        return conf.Calibration.from_scores("all-pairs", conf.scores(s[m], fold.success[m]), alpha)
+    s_sel = np.where(fold.executable, s, 0.0)
+    y_sel = np.where(fold.executable, fold.success, 0).astype(np.uint8)
+    return conf.Calibration.selected_action(s_sel, y_sel, alpha)
 
 
 def calibrate_bundle(
@@ -45,19 +67,8 @@ def calibrate_bundle(
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     ds = load_dataset(data, (fold_name,))
     fold = ds.folds[fold_name]
-    s = score_fold(bundle, fold, k, seed)["s"].astype(np.float64)
-    conf = ob.conformal
-    if protocol == "one-per-scene":
-        scenes, cand = chosen_pairs(fold, seed)
-        unit = conf.scores(s[scenes, cand], fold.success[scenes, cand])
-        cal = conf.Calibration.from_scores("one-per-scene", unit, alpha)
-    elif protocol == "all-pairs":
-        m = fold.executable
-        cal = conf.Calibration.from_scores("all-pairs", conf.scores(s[m], fold.success[m]), alpha)
-    else:
-        s_sel = np.where(fold.executable, s, 0.0)
-        y_sel = np.where(fold.executable, fold.success, 0).astype(np.uint8)
-        cal = conf.Calibration.selected_action(s_sel, y_sel, alpha)
+    s = score_fold(bundle, fold, k, seed)["s"]
+    cal = calibration_from_scores(s, fold, alpha, protocol, seed)
     cal = cal.with_bundle_hash(bundle_hash(bundle))
     cal.write(bundle / "calibration.json")
     old = bundle / MANIFEST

@@ -36,17 +36,44 @@ def pooled_auc(
     return auc(s[executable], success[executable])
 
 
-def within_scene_auc(
+def per_scene_auc(
     s: npt.NDArray[np.floating], success: npt.NDArray[np.integer], executable: npt.NDArray[np.bool_]
-) -> tuple[float, int]:
-    """(mean within-scene AUC, number of scenes with both labels); NaN when none."""
-    vals: list[float] = []
+) -> npt.NDArray[np.float64]:
+    """(S,) AUC among each scene's executable candidates; NaN for scenes without both labels."""
+    out = np.full(s.shape[0], np.nan)
     for i in range(s.shape[0]):
         m = executable[i]
         y = success[i][m].astype(bool)
         if y.any() and not y.all():
-            vals.append(auc(s[i][m], y))
-    return (float(np.mean(vals)) if vals else float("nan")), len(vals)
+            out[i] = auc(s[i][m], y)
+    return out
+
+
+def within_scene_auc(
+    s: npt.NDArray[np.floating], success: npt.NDArray[np.integer], executable: npt.NDArray[np.bool_]
+) -> tuple[float, int]:
+    """(mean within-scene AUC, number of scenes with both labels); NaN when none."""
+    per = per_scene_auc(s, success, executable)
+    vals = per[np.isfinite(per)]
+    return (float(vals.mean()) if vals.size else float("nan")), int(vals.size)
+
+
+def best_accuracy(score: npt.ArrayLike, label: npt.ArrayLike) -> float:
+    """Accuracy of the best threshold rule "success iff score > t" (t over every distinct
+    score and -inf), the "Best acc." column of Table proxy; NaN on no pairs."""
+    s = np.asarray(score, dtype=np.float64).ravel()
+    y = np.asarray(label).astype(bool).ravel()
+    if s.size == 0:
+        return float("nan")
+    order = np.argsort(s, kind="stable")
+    s_sorted, y_sorted = s[order], y[order]
+    # threshold below everything: all predicted success
+    fails_below = np.concatenate([[0], np.cumsum(~y_sorted)])
+    succ_above = np.concatenate([[int(y.sum())], int(y.sum()) - np.cumsum(y_sorted)])
+    # cut only between distinct values (index k: the first k sorted scores are predicted failure)
+    cut = np.concatenate([[True], s_sorted[1:] != s_sorted[:-1], [True]])
+    correct = (fails_below + succ_above)[cut]
+    return float(correct.max() / s.size)
 
 
 def action_response(s: npt.NDArray[np.floating], executable: npt.NDArray[np.bool_]) -> float:

@@ -84,15 +84,23 @@ def fold_metrics(s: npt.NDArray[np.floating], fold: Fold) -> dict[str, Any]:
     }
 
 
+def covered_pairs(
+    filt: ob.conformal.Filter, s: npt.NDArray[np.floating], fold: Fold, seed: int
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+    """(scenes, covered): whether the filter's prediction set covers the label of the one
+    seeded candidate of each scene kept by :func:`chosen_pairs`."""
+    scenes, cand = chosen_pairs(fold, seed)
+    unit = ob.conformal.scores(s[scenes, cand].astype(np.float64), fold.success[scenes, cand])
+    return scenes, np.array([filt.covers(float(u)) for u in unit], dtype=bool)
+
+
 def coverage_metrics(
     calibration: ob.conformal.Calibration, s: npt.NDArray[np.floating], fold: Fold, seed: int
 ) -> dict[str, Any]:
     """Pairwise coverage on one seeded candidate per test scene (Thm. coverage), and the
     crate's filter report over all candidates (descriptive)."""
-    scenes, cand = chosen_pairs(fold, seed)
-    unit = ob.conformal.scores(s[scenes, cand].astype(np.float64), fold.success[scenes, cand])
     filt = calibration.filter()
-    covered = [filt.covers(float(u)) for u in unit]
+    _, covered = covered_pairs(filt, s, fold, seed)
     cov = ob.conformal.marginal_coverage(covered)
     n = len(covered)
     report = ob.conformal.evaluate(
