@@ -60,3 +60,34 @@ def test_synthetic_folds(tmp_path: Path) -> None:
     assert (out / "test" / "shard-00000.npz").read_bytes() == (
         again / "test" / "shard-00000.npz"
     ).read_bytes()
+
+
+def test_batched_generator_writes_the_per_point_bytes(tmp_path: Path) -> None:
+    """generate_synthetic (draws per point, the rest over a shard) against sample_point on
+    default_rng(SeedSequence([seed, f, i])): identical arrays, key by key, for points on
+    both sides of a shard boundary in every fold."""
+    out = tmp_path / "syn"
+    sizes = {"train": 30, "val": 7, "cal": 12, "test": 25}
+    synthetic.generate_synthetic(out, sizes, seed=5, n_actions=3, shard_size=10)
+    c = synthetic.observation_matrix(0)
+    for f, name in enumerate(("train", "val", "cal", "test")):
+        d = load_fold(out, name)
+        assert d["obs"].shape == (sizes[name], 24)
+        for i in sorted({0, 9, 10, sizes[name] - 1} & set(range(sizes[name]))):
+            ref = synthetic.sample_point(np.random.default_rng(np.random.SeedSequence([5, f, i])), 3, c)
+            assert set(ref) == set(d)
+            for key, value in ref.items():
+                got = d[key][i]
+                assert got.dtype == value.dtype and got.tobytes() == value.tobytes(), (name, i, key)
+
+
+def test_success_rate_is_not_degenerate(tmp_path: Path) -> None:
+    """rho (p ~ U[-1, 1]^3) gives a success rate between alpha = 0.1 and 1 - alpha: over 2000
+    pairs the mean of sigmoid(logit) is 0.20 +- 0.03 and most 8-candidate scenes hold both labels."""
+    out = tmp_path / "syn"
+    synthetic.generate_synthetic(out, {"train": 250}, seed=0, n_actions=8)
+    d = load_fold(out, "train")
+    p = 1 / (1 + np.exp(-d["success_logit"].astype(np.float64)))
+    assert abs(p.mean() - 0.20) < 0.03
+    both = (d["success"].sum(1) > 0) & (d["success"].sum(1) < 8)
+    assert both.mean() > 0.5

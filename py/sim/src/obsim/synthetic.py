@@ -24,10 +24,26 @@ else ``LogNormal(lam, 0.3^2)``. Observations are vectors
 ``o = tanh(C x) + 0.05 eps`` with a fixed 24 x 6 matrix ``C`` (seeded), so they
 carry every state coordinate, the kernel directions included.
 
-States ``x ~ N(0, I_6)``; actions ``a ~ rho``: ``p ~ U[-2.5, 2.5]^3``,
+States ``x ~ N(0, I_6)``; actions ``a ~ rho``: ``p ~ U[-1, 1]^3``,
 ``d ~ U[-1, 1]^3``, ``k ~ U[0, 1]`` (the weights are 1: candidates come from
-rho itself). Seeds: ``C`` from ``default_rng(seed_obs)`` (default 0); point
-``i`` of fold ``f`` from ``default_rng(SeedSequence([seed, f, i]))``.
+rho itself). The grasp-point box was ``U[-2.5, 2.5]^3`` before; there the
+mean |g - p|^2 is about 10, so 6.3% of pairs succeed, and at alpha = 0.1 a
+conformal set reaches 90% coverage almost only through {failure} and empty
+sets, which tests little. With ``U[-1, 1]^3`` 20% of pairs succeed (base failure
+rate 0.80 < 1 - alpha, so the sets must admit successes), two thirds of
+8-candidate scenes hold both labels, and the within-scene AUC of the true
+probability is 0.89 against 0.58 for the best action-only score
+``E_x sigmoid(l)`` (6,000 scenes of 8).
+
+Seeds: ``C`` from ``default_rng(seed_obs)`` (default 0); point ``i`` of fold
+``f`` (index in ``train, val, cal, test``) from
+``default_rng(SeedSequence([seed, f, i]))``, drawn in the order of
+:func:`sample_point` (x, observation noise, p, d, k, success uniforms,
+margin noise, slip-zero uniforms, slip noise). :func:`generate_synthetic`
+makes only those draws per point and computes the rest over a shard at once
+(:func:`sample_points`); it writes the same bytes as stacking
+:func:`sample_point`, about 7 s for the default folds (the per-point loop
+took ~95 s).
 """
 
 from __future__ import annotations
@@ -47,6 +63,8 @@ FloatArray = npt.NDArray[np.float64]
 STATE_DIM = 6
 OBS_DIM = 24
 OUTPUTS_PER_PROBE = 3
+P_HALF_WIDTH = 1.0
+"""rho's grasp-point box: ``p ~ U[-P_HALF_WIDTH, P_HALF_WIDTH]^3``."""
 DEFAULT_FOLDS = {"train": 8000, "val": 1000, "cal": 2000, "test": 64000}
 """Default fold sizes: the 64,000-point test fold of the paper's coverage estimates."""
 
@@ -89,6 +107,25 @@ def kernel_basis(x: FloatArray) -> FloatArray:
     return out
 
 
+def kernel_bases(x: FloatArray) -> FloatArray:
+    """:func:`kernel_basis` over a stack of states (S, 6) -> (S, 6, 3), one batched QR."""
+    u = np.asarray(x, dtype=np.float64)[:, 3:6]
+    u0, u1, u2 = u[:, 0], u[:, 1], u[:, 2]
+    zero = np.zeros_like(u0)
+    b = np.stack(
+        [
+            np.stack([0.5 * np.cos(u0), 0.2 * u2, 0.2 * u1], axis=-1),
+            np.stack([0.3 * u0, 0.4 * (1 - np.tanh(u1) ** 2), zero], axis=-1),
+            np.stack([-0.3 * np.sin(u2) * np.sin(u0), zero, 0.3 * np.cos(u2) * np.cos(u0)], axis=-1),
+        ],
+        axis=1,
+    )
+    eye = np.broadcast_to(np.eye(3), b.shape)
+    q, _ = np.linalg.qr(np.concatenate([-b, eye], axis=1))
+    out: FloatArray = q
+    return out
+
+
 def outcome_parameters(x: FloatArray, actions: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(success logit, margin mean, slip log-mean), each broadcast over x (..., 6) and actions (..., 7)."""
     g = feature(x)
@@ -110,7 +147,7 @@ def probe_outputs(x: FloatArray, probes: FloatArray) -> FloatArray:
 
 def sample_actions(rng: np.random.Generator, n: int) -> FloatArray:
     """n actions from rho (see the module docstring)."""
-    p = rng.uniform(-2.5, 2.5, (n, 3))
+    p = rng.uniform(-P_HALF_WIDTH, P_HALF_WIDTH, (n, 3))
     d = rng.uniform(-1.0, 1.0, (n, 3))
     k = rng.uniform(0.0, 1.0, (n, 1))
     return np.concatenate([p, d, k], axis=1)
@@ -163,6 +200,65 @@ def sample_point(rng: np.random.Generator, n_actions: int, c: FloatArray) -> dic
     }
 
 
+def _draw_point(rng: np.random.Generator, n_actions: int) -> tuple[FloatArray, ...]:
+    """The random numbers of one point, in :func:`sample_point`'s draw order.
+
+    ``uniform(lo, hi)`` is ``lo + (hi - lo) * random()`` on the same doubles, so
+    the three action blocks and the success uniforms are one ``random`` call
+    and x with the observation noise one ``standard_normal`` call."""
+    normal = rng.standard_normal(STATE_DIM + OBS_DIM)
+    uniform = rng.random(8 * n_actions)
+    margin_noise = rng.standard_normal(n_actions)
+    zero_u = rng.random(n_actions)
+    slip_noise = rng.standard_normal(n_actions)
+    return normal, uniform, margin_noise, zero_u, slip_noise
+
+
+def sample_points(
+    fold: int, start: int, stop: int, seed: int, n_actions: int, c: FloatArray
+) -> dict[str, npt.NDArray[Any]]:
+    """Points ``start .. stop - 1`` of fold ``fold``, stacked (S, ...): the same values as
+    :func:`sample_point` on ``default_rng(SeedSequence([seed, fold, i]))`` for each i.
+
+    Only the draws are made per point; the observation, outcome parameters,
+    labels and the kernel basis are computed over the whole block at once."""
+    if not 0 <= start < stop:
+        raise ValueError(f"need 0 <= start < stop, got {start}, {stop}")
+    n = n_actions
+    draws = [
+        _draw_point(np.random.default_rng(np.random.SeedSequence([seed, fold, i])), n)
+        for i in range(start, stop)
+    ]
+    normal, uniform, margin_noise, zero_u, slip_noise = (np.stack(d) for d in zip(*draws, strict=True))
+    s = stop - start
+    x = normal[:, :STATE_DIM]
+    o = np.tanh(x @ c.T) + 0.05 * normal[:, STATE_DIM:]
+    lo, hi = -P_HALF_WIDTH, P_HALF_WIDTH
+    p = lo + (hi - lo) * uniform[:, : 3 * n].reshape(s, n, 3)
+    d = -1.0 + 2.0 * uniform[:, 3 * n : 6 * n].reshape(s, n, 3)
+    k = uniform[:, 6 * n : 7 * n].reshape(s, n, 1)
+    a = np.concatenate([p, d, k], axis=2)
+    logit, mu, lam = outcome_parameters(x[:, None, :], a)
+    success = uniform[:, 7 * n :] < 1 / (1 + np.exp(-logit))
+    margin = mu + 0.05 * margin_noise
+    zero = zero_u < 1 / (1 + np.exp(-(logit + 1)))
+    slip = np.where(zero, 0.0, np.exp(lam + 0.3 * slip_noise))
+    return {
+        "obs": o.astype(np.float32),
+        "state": x.astype(np.float32),
+        "actions": a.astype(np.float32),
+        "success": success.astype(np.uint8),
+        "slip": slip.astype(np.float32),
+        "margin": margin.astype(np.float32),
+        "executable": np.ones((s, n), dtype=bool),
+        "weight": np.ones((s, n), dtype=np.float32),
+        "success_logit": logit.astype(np.float32),
+        "margin_mean": mu.astype(np.float32),
+        "slip_log_mean": lam.astype(np.float32),
+        "kernel": kernel_bases(x).astype(np.float32),
+    }
+
+
 def generate_synthetic(
     out: str | Path,
     folds: dict[str, int] | None = None,
@@ -201,14 +297,13 @@ def generate_synthetic(
         n = folds.get(name, 0)
         shards = []
         for k in range(math.ceil(n / shard_size)):
-            rows = [
-                sample_point(np.random.default_rng(np.random.SeedSequence([seed, f, i])), n_actions, c)
-                for i in range(k * shard_size, min(n, (k + 1) * shard_size))
-            ]
-            arrays = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
+            start, stop = k * shard_size, min(n, (k + 1) * shard_size)
+            arrays = sample_points(f, start, stop, seed, n_actions, c)
             path = d / name / f"shard-{k:05d}.npz"
             write_npz(path, arrays, compress=False)
-            shards.append({"file": f"{name}/{path.name}", "scenes": len(rows), "sha256": sha256_file(path)})
+            shards.append(
+                {"file": f"{name}/{path.name}", "scenes": stop - start, "sha256": sha256_file(path)}
+            )
         manifest["folds"][name] = {"scenes": n, "shards": shards}
     path = d / "manifest.json"
     d.mkdir(parents=True, exist_ok=True)
