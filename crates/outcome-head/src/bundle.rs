@@ -197,7 +197,7 @@ impl HeadBundle {
         check_hash(dir, &manifest, HEAD_WEIGHTS, &st_bytes)?;
 
         let spec = parse_spec(&json_path, &json_bytes)?;
-        let tensors = parse_tensors(&st_path, &st_bytes, &spec)?;
+        let tensors = parse_tensors(&st_path, &st_bytes, &spec.tensor_shapes())?;
         Ok(Self { spec, tensors, dir: dir.to_path_buf() })
     }
 }
@@ -221,17 +221,23 @@ pub fn parse_spec(file: &Path, bytes: &[u8]) -> Result<HeadSpec> {
     Ok(spec)
 }
 
-fn parse_tensors(file: &Path, bytes: &[u8], spec: &HeadSpec) -> Result<BTreeMap<String, Vec<f32>>> {
+/// Parses safetensors bytes holding exactly the tensors `expected` (name,
+/// shape): each present, f32, of its shape and finite; any other tensor is
+/// refused.
+pub(crate) fn parse_tensors(
+    file: &Path,
+    bytes: &[u8],
+    expected: &[(String, Vec<usize>)],
+) -> Result<BTreeMap<String, Vec<f32>>> {
     let st = SafeTensors::deserialize(bytes)
         .map_err(|e| Error::Safetensors { file: file.to_path_buf(), message: e.to_string() })?;
-    let expected = spec.tensor_shapes();
     for name in st.names() {
         if !expected.iter().any(|(n, _)| n == name) {
             return Err(Error::UnexpectedTensor { file: file.to_path_buf(), tensor: name.to_string() });
         }
     }
     let mut out = BTreeMap::new();
-    for (name, shape) in expected {
+    for (name, shape) in expected.iter().cloned() {
         let view =
             st.tensor(&name).map_err(|_| Error::MissingTensor { file: file.to_path_buf(), tensor: name.clone() })?;
         if view.dtype() != Dtype::F32 {

@@ -36,12 +36,22 @@ pub(crate) struct Dense {
 
 impl Dense {
     fn take(bundle: &mut HeadBundle, prefix: &str, n_in: usize, n_out: usize) -> Result<Self> {
+        let file = bundle.dir.join(crate::bundle::HEAD_WEIGHTS);
+        Self::take_from(&mut bundle.tensors, &file, prefix, n_in, n_out)
+    }
+
+    /// Moves `{prefix}.weight` and `{prefix}.bias` out of validated tensors
+    /// (`file` names the safetensors file if one is absent).
+    pub(crate) fn take_from(
+        tensors: &mut std::collections::BTreeMap<String, Vec<f32>>,
+        file: &Path,
+        prefix: &str,
+        n_in: usize,
+        n_out: usize,
+    ) -> Result<Self> {
         let mut get = |suffix: &str| {
             let name = format!("{prefix}.{suffix}");
-            bundle.tensors.remove(&name).ok_or_else(|| Error::MissingTensor {
-                file: bundle.dir.join(crate::bundle::HEAD_WEIGHTS),
-                tensor: name,
-            })
+            tensors.remove(&name).ok_or_else(|| Error::MissingTensor { file: file.to_path_buf(), tensor: name })
         };
         Ok(Self { weight: get("weight")?, bias: get("bias")?, n_in, n_out })
     }

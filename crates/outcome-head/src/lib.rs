@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![deny(missing_docs)]
 
+pub mod acquisition;
 pub mod bundle;
 pub mod error;
 pub mod head;
@@ -9,6 +10,7 @@ pub mod mixture;
 pub mod peak;
 pub mod tta;
 
+pub use acquisition::{Acquisition, AcquisitionScratch, AcquisitionSpec, argmax_first};
 pub use bundle::{HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
 pub use error::{Error, Result};
 pub use head::{Head, Scratch};

@@ -6,7 +6,7 @@
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn};
 use outcome_head::tta::{Gaussian, HeadProbe, TtaConfig, objective_grad};
-use outcome_head::{Error, Head as RsHead, LogLik, Outcome};
+use outcome_head::{Acquisition as RsAcquisition, Error, Head as RsHead, LogLik, Outcome};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -279,6 +279,69 @@ impl Head {
     }
 }
 
+/// The acquisition regressor alpha_omega of a bundle folder (docs/sensing.md).
+#[pyclass(module = "outcome_bottleneck", frozen)]
+pub struct Acquisition {
+    inner: RsAcquisition,
+}
+
+#[pymethods]
+impl Acquisition {
+    /// Loads and validates `acquisition.json` + `acquisition.safetensors` of
+    /// the bundle folder `dir` (hashes, fields, tensors, latent_dim against
+    /// the bundle's head.json).
+    #[staticmethod]
+    fn load(dir: std::path::PathBuf) -> PyResult<Self> {
+        Ok(Self { inner: RsAcquisition::load(&dir).map_err(to_py)? })
+    }
+
+    /// Latent dimension d.
+    #[getter]
+    fn latent_dim(&self) -> usize {
+        self.inner.latent_dim()
+    }
+
+    /// Number of viewpoints scored.
+    #[getter]
+    fn n_viewpoints(&self) -> usize {
+        self.inner.n_viewpoints()
+    }
+
+    /// Hidden layer widths.
+    #[getter]
+    fn hidden(&self) -> Vec<usize> {
+        self.inner.spec().hidden.clone()
+    }
+
+    /// Number of weights.
+    #[getter]
+    fn n_parameters(&self) -> usize {
+        self.inner.n_parameters()
+    }
+
+    /// alpha_omega(mu, logvar, b) for every viewpoint b: shape (n_viewpoints,).
+    fn scores<'py>(
+        &self,
+        py: Python<'py>,
+        mu: &Bound<'py, PyAny>,
+        logvar: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let d = self.inner.latent_dim();
+        let mu = vec1(mu, "mu", d)?;
+        let logvar = vec1(logvar, "logvar", d)?;
+        let out = self.inner.scores(&mu, &logvar).map_err(to_py)?;
+        to_numpy(py, &[self.inner.n_viewpoints()], out)
+    }
+
+    /// `argmax_b alpha_omega(mu, logvar, b)`, ties to the smallest b.
+    fn best_viewpoint(&self, mu: &Bound<'_, PyAny>, logvar: &Bound<'_, PyAny>) -> PyResult<usize> {
+        let d = self.inner.latent_dim();
+        let mu = vec1(mu, "mu", d)?;
+        let logvar = vec1(logvar, "logvar", d)?;
+        Ok(self.inner.best_viewpoint(&mu, &logvar).map_err(to_py)?.0)
+    }
+}
+
 /// k latent samples (k, d) from (mu, logvar) with the stream of (seed, stream).
 #[pyfunction]
 #[pyo3(signature = (mu, logvar, k, seed, stream = 0))]
@@ -358,6 +421,7 @@ fn fma_peak_gflops(py: Python<'_>) -> Option<(f64, usize)> {
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_class::<Head>()?;
+    m.add_class::<Acquisition>()?;
     m.add_class::<Mixture>()?;
     m.add_function(wrap_pyfunction!(sample_latents, m)?)?;
     m.add_function(wrap_pyfunction!(log_lik, m)?)?;

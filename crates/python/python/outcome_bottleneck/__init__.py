@@ -2,6 +2,8 @@
 
 - :class:`Head` (crate ``outcome-head``): load a bundle's outcome head, run it on
   the K x N_a cross product, draw reproducible latent samples, mixture s and v.
+- :class:`Acquisition` (crate ``outcome-head``): the bundle's acquisition
+  regressor alpha_omega(mu, logvar, b) over all viewpoints (docs/sensing.md).
 - :mod:`outcome_bottleneck.conformal` (crate ``conformal``) and
   :mod:`outcome_bottleneck.wrench` (crate ``wrench``).
 
@@ -10,6 +12,7 @@ exception class here.
 """
 
 from outcome_bottleneck._native import (
+    Acquisition,
     BundleIoError,
     BundleJsonError,
     DtypeMismatchError,
@@ -35,6 +38,7 @@ from outcome_bottleneck._native import (
 )
 
 __all__ = [
+    "Acquisition",
     "BundleIoError",
     "BundleJsonError",
     "DtypeMismatchError",
