@@ -1,6 +1,7 @@
 """Shared fixtures of the obtrain tests. torch runs on one thread (the CI
-machine is shared); every dataset is written by the seeded generator of
-``synthetic_data.py``."""
+machine is shared). ``small_synthetic`` is the seeded multi-view loop fixture
+of ``synthetic_data.py``; the synthetic-oracle test writes its data with
+``obsim.synthetic``."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ REPO = Path(__file__).resolve().parents[3]
 @pytest.fixture(scope="session")
 def small_synthetic(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small synthetic dataset (fast tests of the training loop)."""
-    return write_dataset(
+    path: Path = write_dataset(
         tmp_path_factory.mktemp("small-synth"), {"train": 384, "val": 128, "cal": 200, "test": 200}, seed=3
     )
+    return path

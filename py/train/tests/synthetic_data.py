@@ -1,15 +1,18 @@
-"""A small synthetic task in the dataset format of DESIGN §6, for the obtrain tests.
+"""A small multi-view fixture in the dataset format of DESIGN §6, for the training-loop tests.
 
-It is a stand-in written against the shard contract (vector observations under
-``obs``) so that the training tests do not depend on the simulator package;
-the oracle of DESIGN §7 itself belongs to py/sim (``obsim synthetic``).
+Not an oracle: the synthetic oracle of DESIGN §7 is ``obsim.synthetic`` and
+the synthetic-oracle training test (``test_train_synthetic.py``) runs on it.
+This fixture stays for the loop tests (resume, NaN stop, variants, torchrun,
+bad input) because it carries what the oracle does not: several views per
+scene (mean fusion inside the encoder), object ids (leave-one-object-out),
+proposal weights d rho / d nu != 1 and non-executable candidates.
 
 Task (all draws from ``numpy.random.default_rng(SeedSequence([seed, fold]))``):
 state x ~ N(0, I_6); each of V views observes o_v = A_v x + 0.05 noise with a
-fixed random A_v (8 x 6); only u = x[:3] matters for outcomes. Actions a are
-drawn from the proposal nu = N(0, 1.2^2 I_7); rho = N(0, I_7), so
-weight = d rho / d nu = prod_j N(a_j; 0, 1) / N(a_j; 0, 1.2^2). With
-c = u . a[:3] / sqrt(3):
+fixed random A_v (8 x 6, from ``default_rng(seed)``); only u = x[:3] matters
+for outcomes. Actions a are drawn from the proposal nu = N(0, 1.2^2 I_7);
+rho = N(0, I_7), so weight = d rho / d nu = prod_j N(a_j; 0, 1) / N(a_j; 0, 1.2^2).
+With c = u . a[:3] / sqrt(3):
 
 - success ~ Bern(sigmoid(2 c - 0.5 a[6]^2 + 0.5));
 - margin = 0.5 tanh(c) + 0.05 noise;
@@ -28,15 +31,8 @@ FOLD_INDEX = {"train": 0, "val": 1, "cal": 2, "test": 3}
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
-
-
-def true_success_probability(arrays: dict[str, np.ndarray]) -> np.ndarray:
-    """The oracle's P[success | x, a] (S, N_a), for the Bayes-optimal reference AUC."""
-    u = arrays["state"][:, :3].astype(np.float64)
-    a = arrays["actions"].astype(np.float64)
-    c = np.einsum("sj,snj->sn", u, a[..., :3]) / np.sqrt(3.0)
-    return _sigmoid(2.0 * c - 0.5 * a[..., 6] ** 2 + 0.5)
+    out: np.ndarray = 1.0 / (1.0 + np.exp(-x))
+    return out
 
 
 def fold_arrays(n: int, n_cand: int, views: int, seed: int, fold: str) -> dict[str, np.ndarray]:
@@ -84,7 +80,7 @@ def write_dataset(
         (root / fold).mkdir(exist_ok=True)
         for i, start in enumerate(range(0, n, shard_size)):
             part = {k: v[start : start + shard_size] for k, v in arrays.items()}
-            np.savez(root / fold / f"shard-{i:05d}.npz", **part)
+            np.savez(root / fold / f"shard-{i:05d}.npz", **part)  # type: ignore[arg-type]
     manifest = {
         "kind": "obtrain-test-synthetic",
         "seed": seed,

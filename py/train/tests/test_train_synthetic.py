@@ -1,9 +1,13 @@
-"""Synthetic-oracle training end to end: fit, export, calibrate, score through the
-Rust head, and coverage through the conformal crate (DESIGN §7, issue acceptance).
+"""Synthetic-oracle training end to end on the oracle of DESIGN §7 (``obsim.synthetic``):
+fit, export, calibrate, score through the Rust head, and coverage through the
+conformal crate (issue 6 acceptance).
 
-Sizes: train 4000 / val 500 / cal 2000 scenes of 4 candidates, test 64,000
-scenes of 2 candidates; coverage is measured on one seeded candidate per test
-scene (64,000 points less the few whose chosen candidate is not executable).
+Data: ``generate_synthetic`` with the oracle's default folds, train 8000 / val
+1000 / cal 2000 / test 64,000 points, 4 candidates from rho per point, seed 0
+(point i of fold f from ``default_rng(SeedSequence([0, f, i]))``, C from
+``default_rng(0)``). Every pair is executable and has weight 1. Coverage is
+measured on one seeded candidate per test point: 64,000 points. The shards'
+closed-form ``success_logit`` gives the Bayes references.
 """
 
 from __future__ import annotations
@@ -13,11 +17,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 import torch
-from synthetic_data import fold_arrays, true_success_probability, write_dataset
 
 import outcome_bottleneck as ob
+from obsim.dataset import load_fold
+from obsim.synthetic import DEFAULT_FOLDS, STATE_DIM, generate_synthetic, outcome_parameters
 from obtrain.calibrate import calibrate_bundle
 from obtrain.cli import main as cli_main
 from obtrain.config import load_fit_config
@@ -30,18 +36,45 @@ from obtrain.score import coverage_metrics, fold_metrics, score_fold
 # The repository root (py/train/tests/<file> -> three levels up).
 REPO = Path(__file__).resolve().parents[3]
 
-SIZES = {"train": 4000, "val": 500, "cal": 2000, "test": 64_000}
+N_ACTIONS = 4
+ALPHA = 0.1
+
+
+def _sigmoid(x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    out: npt.NDArray[np.float64] = 1.0 / (1.0 + np.exp(-x))
+    return out
+
+
+def action_only_probability(
+    actions: npt.NDArray[np.float32], n_prior: int = 256, seed: int = 7
+) -> npt.NDArray[np.float64]:
+    """E_x[sigmoid(l(x, a))] over n_prior prior states x ~ N(0, I_6) drawn from
+    ``default_rng(seed)``: P[success | a], the best score of a head that ignores z."""
+    x = np.random.default_rng(seed).standard_normal((n_prior, STATE_DIM))
+    out = np.empty(actions.shape[:2])
+    for start in range(0, len(actions), 2048):
+        logit, _, _ = outcome_parameters(x, actions[start : start + 2048, :, None, :].astype(np.float64))
+        out[start : start + 2048] = _sigmoid(logit).mean(axis=-1)
+    return out
+
+
+def bernoulli_nats(p: npt.NDArray[np.float64]) -> float:
+    """Mean entropy of Bernoulli(p), nats."""
+    p = np.clip(p, 1e-12, 1 - 1e-12)
+    return float(np.mean(-(p * np.log(p) + (1 - p) * np.log(1 - p))))
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("synth")
-    data = write_dataset(root / "data", SIZES, n_cand=4, n_cand_by_fold={"test": 2}, seed=0)
+    data = root / "data"
+    generate_synthetic(data, DEFAULT_FOLDS, seed=0, n_actions=N_ACTIONS)
+    ds = load_dataset(data)
     config = load_fit_config(REPO / "configs" / "train" / "synthetic.toml")
-    result = fit(data, config, root / "run", progress=False)
+    result = fit(data, config, root / "run", progress=False, dataset=ds)
     bundle = export_bundle(root / "run", root / "bundle")
-    cal = calibrate_bundle(bundle, data, "cal", alpha=0.1, protocol="one-per-scene", seed=0)
-    test = load_dataset(data, ("test",)).folds["test"]
+    cal = calibrate_bundle(bundle, data, "cal", alpha=ALPHA, protocol="one-per-scene", seed=0)
+    test = ds.folds["test"]
     scored = score_fold(bundle, test, k=8, seed=0)
     return {
         "data": data,
@@ -49,19 +82,32 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         "bundle": bundle,
         "history": result.history,
         "cal": cal,
+        "val": ds.folds["val"],
         "test": test,
         "scored": scored,
+        "logit": {f: load_fold(data, f, ("success_logit",))["success_logit"] for f in ("val", "test")},
     }
 
 
 def test_synthetic_loss_falls(trained: dict[str, Any]) -> None:
+    # References on the validation fold (4000 pairs): the label entropy H(base
+    # rate) ~0.50 nats is what a constant predictor reaches; the oracle's
+    # conditional entropy E H(sigmoid l) ~0.32 is the floor no model beats in
+    # expectation (the mean log loss over 4000 pairs has sd ~0.01).
     h = trained["history"]
     assert len(h) == 10
-    # The loss over the last epoch is well below the first (same rate weight
-    # after the anneal, so compare D_succ too).
     assert h[-1]["train_loss"] < h[0]["train_loss"] - 1.0
-    assert h[-1]["train_D_succ"] < h[0]["train_D_succ"] - 0.08
-    assert h[-1]["val_D_succ"] < 0.62 < h[0]["val_D_succ"]
+    assert h[-1]["train_D_succ"] < h[0]["train_D_succ"] - 0.05
+    val = trained["val"]
+    base = bernoulli_nats(np.array([val.success.mean()]))
+    bayes = bernoulli_nats(_sigmoid(trained["logit"]["val"].astype(np.float64)))
+    print(
+        f"val D_succ: epoch 1 {h[0]['val_D_succ']:.4f}, epoch 10 {h[-1]['val_D_succ']:.4f}; "
+        f"label entropy {base:.4f}, oracle {bayes:.4f}"
+    )
+    assert 0.45 < base < 0.55 and 0.25 < bayes < 0.40
+    assert h[-1]["val_D_succ"] < h[0]["val_D_succ"]
+    assert bayes - 0.03 < h[-1]["val_D_succ"] < base - 0.07
     for key in (
         "val_D_margin",
         "val_D_slip",
@@ -82,41 +128,46 @@ def test_synthetic_loss_falls(trained: dict[str, Any]) -> None:
 
 
 def test_synthetic_within_scene_auc_above_threshold(trained: dict[str, Any]) -> None:
-    # Threshold 0.70. References on the same test fold: the oracle's true
-    # P[success | x, a] reaches ~0.87 (Bayes ceiling, printed below) and the best
-    # action-only score (the true logit with u = 0, i.e. what a head ignoring z
-    # can learn) ~0.60; 0.70 sits between them, so passing needs the encoder to
-    # carry the manipulation-relevant u = x[:3], not just an action prior. With
-    # ~32,000 test scenes holding both labels the AUC's standard error is ~0.002.
+    # Threshold 0.75. References (4 candidates per point): the oracle's true
+    # logit reaches ~0.88 (Bayes ceiling), the best action-only score
+    # P[success | a] = E_x sigmoid(l) (what a head that ignores z can learn)
+    # ~0.58. 0.75 is 0.17 above the action-only ceiling, so passing needs the
+    # encoder to carry g(x); it sits ~0.05 below the trained model's 0.81 and
+    # 0.13 below Bayes. The trained AUC is over all 64,000 test points (~32,000
+    # hold both labels: SE ~0.002); the two references, whose margins to the
+    # threshold are wide, over the first 16,000 (SE ~0.004; the metric loops
+    # over scenes in Python, ~13 s per 64,000).
     test = trained["test"]
-    arrays = fold_arrays(SIZES["test"], 2, 2, 0, "test")
-    oracle, _ = within_scene_auc(true_success_probability(arrays), test.success, test.executable)
-    prior_only = -0.5 * test.actions[..., 6] ** 2
-    prior, _ = within_scene_auc(prior_only, test.success, test.executable)
+    ref = test.select(np.arange(16_000))
+    oracle, _ = within_scene_auc(trained["logit"]["test"][:16_000], ref.success, ref.executable)
+    prior, _ = within_scene_auc(action_only_probability(ref.actions), ref.success, ref.executable)
     m = fold_metrics(trained["scored"]["s"], test)
-    print(f"within-scene AUC: trained {m['within_auc']:.4f}, oracle {oracle:.4f}, action prior {prior:.4f}")
-    assert prior < 0.65 and oracle > 0.75
-    assert m["within_auc"] > 0.70
-    assert m["within_auc"] < oracle + 0.005
-    assert m["within_scenes"] > 25_000
+    print(f"within-scene AUC: trained {m['within_auc']:.4f}, oracle {oracle:.4f}, action-only {prior:.4f}")
+    assert prior < 0.62 and oracle > 0.85
+    assert m["within_auc"] > 0.75
+    assert m["within_auc"] < oracle + 0.01
+    assert m["within_scenes"] > 30_000
 
 
 def test_synthetic_coverage_within_three_standard_errors(trained: dict[str, Any]) -> None:
-    # One-per-scene calibration on the 2000-scene calibration fold (n ~ 1980
-    # after dropping non-executable choices). Given the calibration, coverage is
-    # Beta(k, n + 1 - k) with sd sqrt(alpha (1 - alpha) / (n + 2)) ~ 0.0067; the
-    # 64,000-point test adds sqrt(0.09 / 64,000) ~ 0.0012; SE ~ 0.0068, so
-    # 3 SE ~ 0.020 around 0.90.
-    cal = trained["cal"]
-    assert cal.protocol == "one-per-scene" and cal.n > 1900
-    cov = coverage_metrics(cal, trained["scored"]["s"], trained["test"], seed=1)
+    # Non-degenerate: the test fold's success rate (~0.20) exceeds alpha, so
+    # {failure} alone covers only ~0.80 < 0.90 and the sets must admit successes.
+    # One-per-scene calibration on the 2000-point calibration fold (n = 2000,
+    # every pair executable). Given the calibration, coverage is
+    # Beta(k, n + 1 - k) with sd sqrt(alpha (1 - alpha) / (n + 2)) = 0.00670;
+    # the 64,000-point test adds sqrt(0.09 / 64,000) = 0.00119; SE = 0.00681,
+    # so 3 SE = 0.0204 around 0.90.
+    cal, test = trained["cal"], trained["test"]
+    assert ALPHA + 0.05 < test.success.mean() < 1 - ALPHA - 0.05
+    assert cal.protocol == "one-per-scene" and cal.n == 2000
+    cov = coverage_metrics(cal, trained["scored"]["s"], test, seed=1)
     print(
-        f"coverage {cov['coverage']:.4f} (SE {cov['coverage_se']:.4f}, "
-        f"n_cal {cal.n}, n_test {cov['n_test_pairs']})"
+        f"coverage {cov['coverage']:.4f} (SE {cov['coverage_se']:.5f}, "
+        f"n_cal {cal.n}, n_test {cov['n_test_pairs']}, success rate {test.success.mean():.4f})"
     )
-    assert cov["n_test_pairs"] > 63_700
-    assert 0.0060 < cov["coverage_se"] < 0.0075
-    assert abs(cov["coverage"] - 0.90) < 3 * cov["coverage_se"]
+    assert cov["n_test_pairs"] == 64_000
+    assert cov["coverage_se"] == pytest.approx(0.00681, abs=1e-5)
+    assert abs(cov["coverage"] - (1 - ALPHA)) < 3 * cov["coverage_se"]
     written = ob.conformal.Calibration.read(trained["bundle"] / "calibration.json")
     assert written.n == cal.n and written.q_hat == cal.q_hat and written.bundle_hash is not None
 
@@ -159,9 +210,10 @@ def test_cli_score_and_baselines(
     )
     assert code == 0
     res = json.loads(out.read_text())
+    # 1000 validation points, ~500 with both labels: within-scene AUC SE ~0.01.
     assert (
-        res["n_scenes"] == 500
-        and res["within_auc"] > 0.65
+        res["n_scenes"] == 1000
+        and res["within_auc"] > 0.72
         and res["conformal"]["protocol"] == "one-per-scene"
     )
     capsys.readouterr()
@@ -170,28 +222,3 @@ def test_cli_score_and_baselines(
         base = json.loads(capsys.readouterr().out)
         assert abs(base["within_auc"] - 0.5) < 0.05
     assert res["top1_success"] > base["top1_success"] + 0.1
-
-
-def test_trains_on_the_obsim_synthetic_oracle(tmp_path: Path) -> None:
-    # The oracle of DESIGN §7 as py/sim writes it (obs (S, 24), state (S, 6), no
-    # object_id): the reader takes it as one view, and a short run ranks a scene's
-    # candidates better than the action-only reference -|p|^2 (the ranking a head
-    # that ignores z would learn: the logit is 2 - 1.5 |g - p|^2 + d . g with g ~ 0 a priori).
-    from obsim.synthetic import generate_synthetic
-
-    generate_synthetic(tmp_path / "oracle", {"train": 3000, "val": 500}, seed=0, n_actions=4)
-    ds = load_dataset(tmp_path / "oracle", ("train", "val"))
-    assert ds.folds["train"].view_shape() == (24,) and ds.folds["train"].state.shape == (3000, 6)
-    config = load_fit_config(REPO / "configs" / "train" / "synthetic.toml")
-    h = fit(tmp_path / "oracle", config, tmp_path / "run", progress=False, dataset=ds).history
-    val = ds.folds["val"]
-    prior, n = within_scene_auc(-(val.actions[..., :3] ** 2).sum(-1), val.success, val.executable)
-    with np.load(tmp_path / "oracle" / "val" / "shard-00000.npz") as z:
-        oracle, _ = within_scene_auc(z["success_logit"], val.success, val.executable)
-    print(
-        f"obsim oracle: trained {h[-1]['val_within_auc']:.4f}, action prior {prior:.4f}, "
-        f"oracle {oracle:.4f}, n {n}"
-    )
-    assert n > 100
-    assert h[-1]["val_within_auc"] > prior + 0.02
-    assert h[-1]["val_D_succ"] < h[0]["val_D_succ"]
