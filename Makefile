@@ -5,6 +5,10 @@
 #   make bench   the benchmarks that print JSON lines (bench/*.py) and criterion
 #   make demo    corpus, CPU training, bundle, node + closed loop over 100 scenes,
 #                summary and plots under runs/demo/ (about 15 minutes on 2 cores)
+#   make study-small  the study (issue 9) at CI scale, configs/study/small.toml, into
+#                runs/study-small/ (results/*.json, PNGs, results.md), then its output tests
+#   make study   configs/study/study.toml (both corpora, about 2 hours on 2 cores) -> docs/results.md
+#   make paper   configs/study/paper.toml (the paper's scale; a GPU or a long run) -> docs/results.md
 #
 # Nothing is installed by hand: `make` creates .venv (torch included, about
 # 5.5 GB, installed once and reused), installs the Debian packages that headless
@@ -25,7 +29,8 @@ PY_SOURCES := py/train/src py/sim/src crates/python/python tests bench
 DEPS_STAMP := $(VENV)/.deps-stamp
 PKGS_STAMP := $(VENV)/.pkgs-stamp
 
-.PHONY: all setup apt venv bindings packages lint fmt test test-rust test-py bench demo clean
+.PHONY: all setup apt venv bindings packages lint fmt test test-rust test-py bench demo clean \
+	study-small study paper
 
 all: test
 
@@ -100,6 +105,19 @@ demo: setup
 	target/release/decision-node inspect $(DEMO)/decisions.mcap | tee -a $(DEMO)/summary.txt
 	target/release/decision-node replay $(DEMO)/decisions.mcap --bundle $(DEMO)/bundle | tee -a $(DEMO)/summary.txt
 	$(PY) -m obsim.demo_plots $(DEMO)/closed_loop.json $(DEMO)
+
+STUDY_SMALL := runs/study-small
+
+# Resumable: the corpora and the fits with an unchanged command line are reused.
+study-small: setup
+	$(VENV)/bin/obtrain study --config configs/study/small.toml --out $(STUDY_SMALL)
+	OB_STUDY_SMALL_DIR=$(STUDY_SMALL) $(PY) -m pytest -q py/train/tests/test_study_small.py
+
+study: setup
+	$(VENV)/bin/obtrain study --config configs/study/study.toml --out runs/study
+
+paper: setup
+	$(VENV)/bin/obtrain study --config configs/study/paper.toml --out runs/paper
 
 clean:
 	cargo clean

@@ -145,6 +145,24 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from obtrain.experiments import parse_experiments
+    from obtrain.experiments.study import study
+
+    only = tuple(parse_experiments(args.experiments)) if args.experiments else ()
+    study(args.config, args.out, only)
+    return 0
+
+
+def _results_doc(args: argparse.Namespace) -> int:
+    from obtrain.experiments.report import write_results_doc
+
+    meta = json.loads((args.study / "study.json").read_text())
+    write_results_doc(args.study, args.out, meta)
+    print(f"results doc -> {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="obtrain", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -221,6 +239,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--synthetic-run", type=Path, default=None, help="run/bundle trained on it (E3)")
     p.add_argument("--bootstrap", type=int, default=None, help="bootstrap resamples (0 = no intervals)")
     p.set_defaults(func=_eval)
+
+    p = sub.add_parser("study", help="the study from configs/study/*.toml: corpora, fits, eval, results doc")
+    p.add_argument("--config", type=Path, required=True, help="configs/study/{small,study,paper}.toml")
+    p.add_argument("--out", type=Path, required=True, help="study folder (resumed: finished fits are kept)")
+    p.add_argument("--experiments", default=None, help="only these experiments (default: the config's)")
+    p.set_defaults(func=_study)
+
+    p = sub.add_parser("results-doc", help="write the results page (docs/results.md) from a study folder")
+    p.add_argument("--study", type=Path, required=True, help="study folder (study.json, <corpus>/results)")
+    p.add_argument("--out", type=Path, required=True, help="markdown file")
+    p.set_defaults(func=_results_doc)
 
     p = sub.add_parser("baseline", help="random / majority baselines on a fold")
     p.add_argument("--kind", choices=("random", "majority"), required=True)

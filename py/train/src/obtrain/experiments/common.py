@@ -356,3 +356,54 @@ def pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+# ---------------------------------------------------------------------------
+# One trained model, summarised (E5, E7, E8)
+# ---------------------------------------------------------------------------
+
+
+def last_epoch(run: Path) -> dict[str, Any]:
+    """The last line of a run's ``metrics.jsonl`` (validation distortions and rate)."""
+    path = run / "metrics.jsonl"
+    if not path.is_file():
+        return {}
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    return dict(json.loads(lines[-1])) if lines else {}
+
+
+def success_log_loss(s: F64, fold: Fold) -> float:
+    """Test-fold D_succ of the mixture: mean over executable pairs of -log p(y) with
+    p(1) = s, the marginal estimator's success term (unweighted; s clipped to 1e-7)."""
+    ex = fold.executable
+    p = np.clip(s[ex], 1e-7, 1 - 1e-7)
+    y = fold.success[ex].astype(bool)
+    return float(-np.mean(np.where(y, np.log(p), np.log1p(-p)))) if p.size else float("nan")
+
+
+def model_summary(run: Path, data: Path, out: Path, cfg: EvalConfig, label: str) -> dict[str, Any]:
+    """Test-fold metrics of one trained model: :func:`method_report`, selective success at
+    ``act_rate`` (choice and confidence ``s - lambda v``), test D_succ, the run's last
+    validation rate and distortions, and the all-pairs filter at alpha = 0.1 (the
+    paper's descriptive coverage / abstention columns), calibrated on the cal fold."""
+    from obtrain.calibrate import calibration_from_scores
+    from obtrain.experiments.e3 import filter_report
+
+    bundle = resolve_bundle(run, out / "_cache")
+    fold, s, v = scores(bundle, data, "test", cfg)
+    cal_fold, s_cal, _ = scores(bundle, data, "cal", cfg)
+    c = s - cfg.risk_lambda * v
+    cal = calibration_from_scores(s_cal, cal_fold, 0.1, "all-pairs")
+    last = last_epoch(run)
+    return {
+        "run": str(run),
+        **method_report(s, fold, cfg, label),
+        "selective_success": selective_estimate(c, c, fold, cfg.act_rate, cfg, f"{label}/op"),
+        "test_D_succ": success_log_loss(s, fold),
+        "val": {k: last.get(k) for k in ("epoch", "val_R_nats", "val_D_succ", "val_D_margin", "val_D_slip")},
+        "filter_alpha_0.1": {
+            "q_hat": cal.q_hat,
+            "n_calibration": cal.n,
+            **filter_report(cal.filter(), s, fold, cfg, f"{label}/filter"),
+        },
+    }

@@ -65,7 +65,7 @@ def _one_per_scene_coverage(
     return est
 
 
-def _filter_report(filt: conf.Filter, s: F64, fold: Fold, cfg: EvalConfig, label: str) -> dict[str, Any]:
+def filter_report(filt: conf.Filter, s: F64, fold: Fold, cfg: EvalConfig, label: str) -> dict[str, Any]:
     """The crate's ``evaluate`` over all test candidates (non-executable ones as s = 0
     failures, never accepted at q_hat >= 0), with intervals per field."""
     ex = fold.executable
@@ -168,7 +168,7 @@ def _corpus(s: F64, v: F64, cal_fold: Fold, s_cal: F64, fold: Fold, cfg: EvalCon
             "all_pairs": {
                 "n_calibration": allp.n,
                 "q_hat": allp.q_hat,
-                **_filter_report(allp.filter(), s, fold, cfg, f"{label}/all"),
+                **filter_report(allp.filter(), s, fold, cfg, f"{label}/all"),
             },
         }
         try:
