@@ -22,7 +22,11 @@ true state) with a trained bundle:
   reduction of a uniformly random other view (the mean over those views);
 - the oracle ``argmax_b IG_true`` on the selection draw, scored on the scoring
   draw, and the inflation that reusing the selection draw gives (in reduction
-  and in U units).
+  and in U units);
+- replicated Monte Carlo (``e6_replicates``, 8): the same selection/scoring
+  pair of draws with the seeds ``latent_seed + r``, r = 0..R-1 (r = 0 is the
+  primary draw above), the reductions and the per-scene IG inflation averaged
+  over the replicates, with their spread (sd over replicates).
 
 When the bundle lacks the acquisition files, E6 trains them
 (:func:`obtrain.acquisition.train_and_export`, config ``acquisition_config`` or
@@ -56,7 +60,7 @@ from obtrain.experiments.common import (
     resolve_bundle,
     write_results,
 )
-from obtrain.sensing import SCORING_DRAW, SELECTION_DRAW, fold_ambiguities, ig_true, lookahead_fold
+from obtrain.sensing import SCORING_DRAW, SELECTION_DRAW, Lookahead, fold_ambiguities, ig_true, lookahead_fold
 
 EXPERIMENT = "E6"
 F64 = npt.NDArray[np.float64]
@@ -162,6 +166,9 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
     inflation_red = reuse - indep if reuse is not None and indep is not None else None
     inflation_ig = fused(ig_sel, b_oracle) - fused(ig_sc, b_oracle)
     chosen_minus_random = fused(ig_sc, b_star) - fused(ig_sc, b_rand)
+    replicated = replicate_draws(
+        head, la, fold.actions, k, seed, b_star, b_rand, first, int(cfg.extra.get("e6_replicates", 8))
+    )
     # alpha_omega against the scoring draw's IG_true on this fold (held-out scenes).
     err = alpha - ig_sc
     var = float(np.var(ig_sc))
@@ -184,6 +191,7 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
             "ig_u_units": mean_estimate(inflation_ig, cfg, f"{label}/inflation_ig"),
             "selection_draw_fused_u_bias": float(np.mean(fused(u_sc, b_oracle) - fused(u_sel, b_oracle))),
         },
+        "replicated": replicated,
         "chosen_minus_random_ig": mean_estimate(chosen_minus_random, cfg, f"{label}/chosen_minus_random"),
         "ig_scoring_draw": {
             "mean_per_viewpoint": ig_sc.mean(axis=0).tolist(),
@@ -202,6 +210,52 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
             "pearson": corr,
         },
     }
+
+
+def replicate_draws(
+    head: ob.Head,
+    la: Lookahead,
+    actions: npt.NDArray[np.float32],
+    k: int,
+    seed: int,
+    b_star: IntArray,
+    b_rand: IntArray,
+    first: int,
+    replicates: int,
+) -> dict[str, Any]:
+    """Reductions and oracle inflation over ``replicates`` independent (selection, scoring) draw pairs
+    (seeds ``seed + r``); mean and sd over the replicates."""
+    if replicates < 1:
+        return {"replicates": 0}
+    rows = np.arange(la.n_scenes)
+    others = [b for b in range(la.n_viewpoints) if b != first]
+    stats: dict[str, list[float]] = {
+        k_: [] for k_ in ("random_view", "any_other_view_expected", "chosen_view", "oracle_view_independent")
+    }
+    stats.update(oracle_view_reusing_selection_draw=[], inflation_ig_u_units=[], inflation_reduction_units=[])
+    for r in range(replicates):
+        u0_s, u_s = fold_ambiguities(head, la, actions, k, seed + r, SELECTION_DRAW)
+        u0_c, u_c = fold_ambiguities(head, la, actions, k, seed + r, SCORING_DRAW)
+        b_o = np.argmax(ig_true(u0_s, u_s), axis=1)
+        stats["random_view"].append(reduction(u0_c, u_c[rows, b_rand]))
+        stats["any_other_view_expected"].append(reduction(u0_c, u_c[:, others].mean(axis=1)))
+        stats["chosen_view"].append(reduction(u0_c, u_c[rows, b_star]))
+        stats["oracle_view_independent"].append(reduction(u0_c, u_c[rows, b_o]))
+        stats["oracle_view_reusing_selection_draw"].append(reduction(u0_s, u_s[rows, b_o]))
+        stats["inflation_reduction_units"].append(
+            stats["oracle_view_reusing_selection_draw"][-1] - stats["oracle_view_independent"][-1]
+        )
+        ig_s, ig_c = ig_true(u0_s, u_s), ig_true(u0_c, u_c)
+        stats["inflation_ig_u_units"].append(float(np.mean(ig_s[rows, b_o] - ig_c[rows, b_o])))
+    out: dict[str, Any] = {"replicates": replicates, "seeds": [seed + r for r in range(replicates)]}
+    for name, vals in stats.items():
+        v = np.asarray(vals)
+        out[name] = {
+            "mean": float(v.mean()),
+            "sd": float(v.std(ddof=1)) if v.size > 1 else None,
+            "values": vals,
+        }
+    return out
 
 
 def _figure(res: dict[str, Any], out: Path) -> str:
