@@ -30,8 +30,8 @@ from obtrain.metrics import best_accuracy
 
 REPO = Path(__file__).resolve().parents[3]
 SMALL = REPO / "configs" / "study" / "small.toml"
-FIGURES = ("geosplit", "perobject", "riskcov", "coverage", "drift", "frontier")
-EXPS = ("E1", "E2", "E3", "E5", "E7", "E8", "E9")
+FIGURES = ("geosplit", "perobject", "riskcov", "coverage", "drift", "ident", "frontier")
+EXPS = ("E1", "E2", "E3", "E4", "E5", "E7", "E8", "E9")
 
 
 # --------------------------------------------------------------------------- fast pieces
@@ -226,6 +226,10 @@ def test_baselines_and_intervals(results: dict[str, dict[str, Any]]) -> None:
             if est["ci95"] is not None:
                 assert est["ci95"][0] <= est["ci95"][1], (name, g)
                 assert est["n"] > 0
+    e4 = results["E4"]["synthetic"]
+    # the crate's finite-difference kernel is the closed-form ker J_N at every state (paper: max 0.056 deg)
+    assert e4["n_states"] == 50 and e4["rank_recovered"] == 50 and e4["kernel_dim_recovered"] == 50
+    assert e4["max_angle_deg"] < 0.1
     e7 = results["E7"]["models"]
     assert e7["point_estimate"]["action_response"] < e7["ours"]["action_response"]
     e5 = results["E5"]["rows"]

@@ -1,7 +1,8 @@
 """E8: ablations (Table ablations).
 
 The full model and the variant runs ``uniform-budget``, ``constant-z``, ``k1``,
-``d16``, ``d32`` (``configs/train/variants``; those the study trained), each with
+``d16``, ``d32`` (``configs/train/variants``; those the study trained, the others
+listed under ``not_trained``), each with
 within-scene AUC (the referee), pooled AUC and action response on the test fold,
 with scene-clustered intervals.
 """
@@ -20,7 +21,12 @@ VARIANTS = ("uniform-budget", "constant-z", "k1", "d16", "d32")
 def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[str, Any]:
     cfg = EvalConfig.from_dict(cfg_dict)
     rows = [{"variant": "full", **model_summary(run_dir, data, out, cfg, f"{EXPERIMENT}/full")}]
-    for name in VARIANTS:
+    trained = [
+        n for n in VARIANTS if cfg.runs_dir is not None and (cfg.runs_dir / n / "checkpoint.pt").is_file()
+    ]
+    if not trained:
+        variant_run(cfg, VARIANTS[0])  # the error names what is missing
+    for name in trained:
         rows.append(
             {"variant": name, **model_summary(variant_run(cfg, name), data, out, cfg, f"{EXPERIMENT}/{name}")}
         )
@@ -31,6 +37,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         "run": str(run_dir),
         "config": cfg.to_dict(),
         "rows": rows,
+        "not_trained": [n for n in VARIANTS if n not in trained],
         "figures": [],
     }
     return write_results(out, EXPERIMENT, result)

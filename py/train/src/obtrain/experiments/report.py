@@ -295,6 +295,34 @@ def _e3(d: dict[str, Any]) -> list[str]:
     return [*lines, "![coverage](RES/coverage.png) ![drift](RES/drift.png)", ""]
 
 
+def _e4(d: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    syn = d.get("synthetic")
+    if syn is not None:
+        lines += [
+            f"**Fig. ident** (E4, synthetic oracle, {syn['n_states']} test states, "
+            f"{syn['n_probes']} probes): "
+            f"rank recovered at {syn['rank_recovered']}/{syn['n_states']} states, null dimension at "
+            f"{syn['kernel_dim_recovered']}/{syn['n_states']}; principal angle to the closed-form kernel: "
+            f"mean {_f(syn['mean_max_angle_deg'], 6)} deg, max {_f(syn['max_angle_deg'], 6)} deg "
+            "(paper: mean 0.013, max 0.056 deg, rank and null dimension exact).",
+            "",
+        ]
+    rows = [
+        [r["name"], str(r.get("rank", "--")), str(r.get("kernel_dim", "--")), "--"]
+        for r in d.get("objects", [])
+    ]
+    if rows:
+        lines += [
+            "**Table ident** (E4; analytic tier J_N at the first test scene of each object, that scene's "
+            "candidates as probes; the paper's probe set is not in its artifact, and the simulator angle "
+            "is not measured here)",
+            "",
+        ]
+        lines += _table(["object", "rank J_N", "dim ker J_N", "max angle"], rows)
+    return [*lines, "![ident](RES/ident.png)", ""]
+
+
 def _e5(d: dict[str, Any]) -> list[str]:
     rows = []
     for r in d["rows"]:
