@@ -8,7 +8,9 @@
 //! of this process, a client that publishes one latent, waits for its
 //! decision (round trip), and repeats; then a burst for throughput. The
 //! node's own receive-to-publish and receive-to-logged times come from the
-//! serving loop. Speed is only printed, never asserted.
+//! serving loop. Sensing: one probe update (`probe_update_us`, the `[probe]`
+//! settings, k steps) and alpha_omega over all viewpoints (`acquisition_us`),
+//! medians over `n` synthetic latents. Speed is only printed, never asserted.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -188,6 +190,54 @@ fn over_ipc(bundle: &Bundle, cfg: &NodeConfig, opts: &BenchOptions) -> Result<Va
     Ok(v)
 }
 
+/// One probe update (Eq. tta, `[probe]` settings, k steps) and alpha_omega
+/// over all viewpoints, each timed `n` times on synthetic latents (median and
+/// tail in microseconds; `acquisition` is null without acquisition files).
+fn sensing(bundle: &Bundle, cfg: &NodeConfig, n: usize) -> Result<Value> {
+    let d = bundle.head.latent_dim();
+    let tta = cfg.probe.tta();
+    let n = n.max(1);
+    let warm = 10.min(n);
+    let mut probe_ns = Vec::with_capacity(n);
+    let mut candidates = Vec::new();
+    crate::rng::sample_candidates(&cfg.rho, cfg.node.seed, 0, 1, &mut candidates);
+    for i in 0..(n + warm) as u64 {
+        let m = synthetic_latent(d, i);
+        let prior = outcome_head::Gaussian { mu: m.mu[..d].to_vec(), logvar: m.logvar[..d].to_vec() };
+        let outcome = outcome_head::Outcome { success: i % 2 == 0, margin: 0.01, slip: 0.0 };
+        let t0 = Instant::now();
+        let res = bundle.head.assimilate_probe(&prior, &candidates, outcome, &tta, cfg.node.seed, i)?;
+        let t1 = Instant::now();
+        std::hint::black_box(res);
+        if i >= warm as u64 {
+            probe_ns.push((t1 - t0).as_nanos() as u64);
+        }
+    }
+    let acquisition = match &bundle.acquisition {
+        None => Value::Null,
+        Some(acq) => {
+            let mut scratch = outcome_head::AcquisitionScratch::default();
+            let mut out = vec![0.0_f32; acq.n_viewpoints()];
+            let mut ns = Vec::with_capacity(n);
+            for i in 0..(n + warm) as u64 {
+                let m = synthetic_latent(d, i);
+                let t0 = Instant::now();
+                acq.scores_into(&m.mu[..d], &m.logvar[..d], &mut out, &mut scratch)?;
+                let t1 = Instant::now();
+                std::hint::black_box(&out);
+                if i >= warm as u64 {
+                    ns.push((t1 - t0).as_nanos() as u64);
+                }
+            }
+            json!({"n_viewpoints": acq.n_viewpoints(), "hidden": acq.spec().hidden, "latency": latency_summary(&ns)})
+        }
+    };
+    Ok(json!({
+        "probe_update": {"steps": tta.steps, "samples": tta.samples, "latency": latency_summary(&probe_ns)},
+        "acquisition": acquisition,
+    }))
+}
+
 /// Runs the benchmark and returns its JSON report.
 ///
 /// # Errors
@@ -206,6 +256,7 @@ pub fn bench(bundle: &Bundle, base: &NodeConfig, opts: &BenchOptions) -> Result<
     let in_proc_log = dir.join(format!("decision-node-{tag}.mcap"));
     let in_proc = in_process(bundle, &cfg, opts, &in_proc_log)?;
     let _ = std::fs::remove_file(&in_proc_log);
+    let sense = sensing(bundle, &cfg, opts.n)?;
     let ipc = if opts.ipc_n > 0 { over_ipc(bundle, &cfg, opts)? } else { Value::Null };
     let _ = std::fs::remove_file(&cfg.node.log);
     Ok(json!({
@@ -221,5 +272,8 @@ pub fn bench(bundle: &Bundle, base: &NodeConfig, opts: &BenchOptions) -> Result<
         "p50_us": in_proc.pointer("/with_logging/p50_us"),
         "p99_us": in_proc.pointer("/with_logging/p99_us"),
         "sustained_decisions_per_s": in_proc.get("decisions_per_s"),
+        "probe_update_us": sense.pointer("/probe_update/latency/p50_us"),
+        "acquisition_us": sense.pointer("/acquisition/latency/p50_us"),
+        "sensing": sense,
     }))
 }

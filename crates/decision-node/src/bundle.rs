@@ -1,13 +1,16 @@
 //! The parts of an exported bundle (DESIGN §3) the node uses: the head
 //! (loaded and validated by `outcome-head`), `calibration.json` (read by
 //! `conformal`), and `manifest.json`, whose sha256 of `calibration.json` is
-//! checked here when the manifest lists it.
+//! checked here when the manifest lists it. The optional acquisition files
+//! (`acquisition.json` + `acquisition.safetensors`, docs/sensing.md) are
+//! loaded by `outcome_head::Acquisition` when present; without them sensing
+//! is disabled.
 
 use std::path::{Path, PathBuf};
 
 use conformal::Calibration;
-use outcome_head::Head;
 use outcome_head::bundle::{MANIFEST, sha256_hex};
+use outcome_head::{Acquisition, Head};
 
 use crate::config::latent_dim_fits;
 use crate::error::{Error, Result};
@@ -24,6 +27,8 @@ pub struct Bundle {
     pub head: Head,
     /// The conformal calibration.
     pub calibration: Calibration,
+    /// The acquisition regressor alpha_omega, when the bundle has one.
+    pub acquisition: Option<Acquisition>,
     /// `manifest.json` as parsed JSON.
     pub manifest: serde_json::Value,
     /// sha256 of `manifest.json` (identifies the bundle in the log).
@@ -72,6 +77,15 @@ impl Bundle {
             });
         }
         let calibration = Calibration::read_json(&cal_path)?;
-        Ok(Self { dir, head, calibration, manifest, manifest_sha256: sha256_hex(&manifest_bytes), calibration_sha256 })
+        let acquisition = Acquisition::load_optional(&dir).map_err(Error::Acquisition)?;
+        Ok(Self {
+            dir,
+            head,
+            calibration,
+            acquisition,
+            manifest,
+            manifest_sha256: sha256_hex(&manifest_bytes),
+            calibration_sha256,
+        })
     }
 }

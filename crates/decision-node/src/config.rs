@@ -27,6 +27,46 @@ pub struct NodeConfig {
     /// The reference measure rho the node samples N_a candidates from when a
     /// latent carries none.
     pub rho: RhoSection,
+    /// Probe assimilation (Eq. tta) on `PROBE` feedback (docs/sensing.md).
+    pub probe: ProbeSection,
+}
+
+/// `[probe]`: the settings of `outcome_head::Head::assimilate_probe`; the KL
+/// weight lambda is fixed at 1 (the generalised Bayes update).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProbeSection {
+    /// Assimilate `PROBE` feedback and persist the updated latent per scene;
+    /// `false` applies such feedback to ACI only.
+    pub enabled: bool,
+    /// Projected gradient steps k (1..=1000).
+    pub steps: usize,
+    /// Reparameterised samples per step (1..=4096).
+    pub samples: usize,
+    /// Step size on (mu', logvar') (finite, > 0).
+    pub step_size: f32,
+    /// Trust-region radius delta on ||mu' - mu|| (> 0; `inf` disables it).
+    pub trust_radius: f32,
+}
+
+impl Default for ProbeSection {
+    fn default() -> Self {
+        let t = outcome_head::TtaConfig::default();
+        Self { enabled: true, steps: t.steps, samples: t.samples, step_size: t.step_size, trust_radius: t.trust_radius }
+    }
+}
+
+impl ProbeSection {
+    /// The update settings, lambda = 1.
+    pub fn tta(&self) -> outcome_head::TtaConfig {
+        outcome_head::TtaConfig {
+            steps: self.steps,
+            samples: self.samples,
+            step_size: self.step_size,
+            trust_radius: self.trust_radius,
+            lambda: 1.0,
+        }
+    }
 }
 
 /// `[node]`.
@@ -282,6 +322,19 @@ impl NodeConfig {
                 format!("need 0 <= width_min_m <= width_max_m <= max_opening_m ({})", s.max_opening_m),
             );
         }
+        let p = &self.probe;
+        if p.steps == 0 || p.steps > 1000 {
+            return bad("probe.steps", format!("{} is not in 1..=1000", p.steps));
+        }
+        if p.samples == 0 || p.samples > 4096 {
+            return bad("probe.samples", format!("{} is not in 1..=4096", p.samples));
+        }
+        if !(p.step_size.is_finite() && p.step_size > 0.0) {
+            return bad("probe.step_size", format!("{} must be finite and > 0", p.step_size));
+        }
+        if p.trust_radius.is_nan() || p.trust_radius <= 0.0 {
+            return bad("probe.trust_radius", format!("{} must be > 0 (inf disables it)", p.trust_radius));
+        }
         Ok(())
     }
 
@@ -318,5 +371,26 @@ mod tests {
         assert!(err.contains("x.toml") && err.contains("bogus"), "{err}");
         let err = NodeConfig::from_toml_str("[decision]\nlambda = \"a\"\n", p).unwrap_err().to_string();
         assert!(err.contains("lambda"), "{err}");
+    }
+
+    #[test]
+    fn probe_section_refuses_unknown_keys_and_bad_values() {
+        let p = Path::new("x.toml");
+        let ok = NodeConfig::from_toml_str("[probe]\nsteps = 3\ntrust_radius = inf\n", p).unwrap();
+        assert_eq!((ok.probe.steps, ok.probe.trust_radius, ok.probe.tta().lambda), (3, f32::INFINITY, 1.0));
+        for (text, field) in [
+            ("[probe]\nsteps = 0\n", "probe.steps"),
+            ("[probe]\nsamples = 5000\n", "probe.samples"),
+            ("[probe]\nstep_size = -0.1\n", "probe.step_size"),
+            ("[probe]\nstep_size = nan\n", "probe.step_size"),
+            ("[probe]\ntrust_radius = 0.0\n", "probe.trust_radius"),
+        ] {
+            let err = NodeConfig::from_toml_str(text, p).unwrap_err().to_string();
+            assert!(err.contains("x.toml") && err.contains(field), "{text}: {err}");
+        }
+        let err = NodeConfig::from_toml_str("[probe]\nlambda = 0.1\n", p).unwrap_err().to_string();
+        assert!(err.contains("lambda") && err.contains("unknown field"), "{err}");
+        let err = NodeConfig::from_toml_str("[probe]\nenabled = 1\n", p).unwrap_err().to_string();
+        assert!(err.contains("enabled"), "{err}");
     }
 }

@@ -13,21 +13,40 @@
 //!
 //! Feedback ([`Engine::on_feedback`]) computes err_t from the executed
 //! action's prediction set at the q_hat its decision used and takes the
-//! anchored ACI step (`conformal::Aci`). The engine's state is the ACI level,
-//! the decision memory and the per-scene sensing budgets, all driven by the
-//! inputs alone, so a replay of the logged inputs reproduces every output.
+//! anchored ACI step (`conformal::Aci`). A `PROBE` feedback also runs probe
+//! assimilation (Eq. tta) from the latent its decision used and persists the
+//! posterior for the scene (docs/sensing.md). The engine's state is the ACI
+//! level, the decision memory and the per-scene state (sensing budget,
+//! outstanding sense verdict, stored probes, persisted latent), all driven by
+//! the inputs alone, so a replay of the logged inputs reproduces every output.
+//!
+//! Stage 1 scores on the scene's persisted latent as it stands when the
+//! stage runs; stage 2 resolves the latent the decision uses, in order, and
+//! scores again when that differs (bitwise), so the result never depends on
+//! how inputs were batched or on the thread count.
 
 use std::collections::{HashMap, VecDeque};
 
 use conformal::{AcceptRule, Aci, AciConfig, Filter, PredictionSet, Projection};
-use outcome_head::{Head, Mixture, Scratch};
+use outcome_head::{
+    Acquisition, AcquisitionScratch, Assimilation, Gaussian, Head, Mixture, Outcome, Scratch, argmax_first,
+};
 
 use crate::bundle::Bundle;
 use crate::config::NodeConfig;
 use crate::error::{Error, Result};
-use crate::msg::{ACTION_DIM, DecisionMsg, FeedbackMsg, LatentMsg, MAX_CAND, RejectCode, Verdict, bytes_of};
-use crate::record::{AciRecord, DecisionRecord, DecisionTiming, J32, J64, RejectRecord, RngRecord, hex, j32s};
+use crate::msg::{
+    ACTION_DIM, DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_REENCODED, LATENT_FLAG_SENSE_RESPONSE,
+    LatentMsg, MAX_CAND, RejectCode, Verdict, bytes_of,
+};
+use crate::record::{
+    AciRecord, DecisionRecord, DecisionTiming, J32, J64, LatentUsedRecord, ProbeRecord, RejectRecord, RngRecord, hex,
+    j32s,
+};
 use crate::rng::{RHO_KEY_TAG, sample_candidates};
+
+/// Latent flags that make a latent a new prior for its scene.
+const NEW_PRIOR: u32 = LATENT_FLAG_REENCODED | LATENT_FLAG_SENSE_RESPONSE;
 
 /// Per-thread buffers of [`Engine::score`].
 #[derive(Debug, Default, Clone)]
@@ -58,6 +77,8 @@ pub struct Scored {
     pub s: Vec<f32>,
     /// v per candidate.
     pub v: Vec<f32>,
+    /// The latent s and v were computed on (`None` when rejected in validation).
+    pub scored_on: Option<Gaussian>,
 }
 
 /// What the engine answers to one latent.
@@ -69,18 +90,22 @@ pub struct LatentOutcome {
     pub record: DecisionRecord,
     /// The `/ob/reject` record, when rejected.
     pub reject: Option<RejectRecord>,
+    /// The `/ob/probe` record, when this latent was a new prior and the
+    /// scene's stored probes were re-assimilated from it.
+    pub probe: Option<ProbeRecord>,
 }
 
 /// What the engine answers to one feedback message.
 #[derive(Debug, Clone)]
 pub enum FeedbackOutcome {
-    /// The feedback was used: the `/ob/aci` record.
-    Applied(AciRecord),
+    /// The feedback was used: the `/ob/aci` record, and the `/ob/probe`
+    /// record when it was a `PROBE` feedback and assimilation is enabled.
+    Applied(AciRecord, Option<Box<ProbeRecord>>),
     /// The feedback was rejected: a verdict-3 message to publish and the record.
     Rejected(DecisionMsg, RejectRecord),
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Remembered {
     scene_id: u64,
     verdict: Verdict,
@@ -90,6 +115,40 @@ struct Remembered {
     alpha_t: f64,
     feedback_seen: bool,
     generation: u64,
+    /// The executed action (act verdicts).
+    action: [f32; ACTION_DIM],
+    /// The latent the decision used and the probes it carried (act verdicts).
+    latent: Option<(Gaussian, u32)>,
+}
+
+/// One assimilated probe, kept for re-assimilation from a new prior.
+#[derive(Debug, Clone, Copy)]
+struct Probe {
+    decision_seq: u64,
+    action: [f32; ACTION_DIM],
+    outcome: Outcome,
+}
+
+/// What the engine keeps per scene (at most `node.decision_memory` scenes,
+/// the oldest forgotten first).
+#[derive(Debug, Clone, Default)]
+struct SceneState {
+    sense_used: u32,
+    /// Seq of the sense verdict awaiting its `SENSE_RESPONSE`.
+    outstanding_sense: Option<u64>,
+    /// Stored probes in arrival order (at most `node.decision_memory` over all scenes).
+    probes: VecDeque<Probe>,
+    /// The persisted latent and the number of probes it carries.
+    persisted: Option<(Gaussian, u32)>,
+}
+
+fn same_bits(a: &Gaussian, b: &Gaussian) -> bool {
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    bits(&a.mu) == bits(&b.mu) && bits(&a.logvar) == bits(&b.logvar)
+}
+
+fn finite(g: &Gaussian) -> bool {
+    g.mu.iter().chain(&g.logvar).all(|x| x.is_finite())
 }
 
 /// Counts of verdicts and rejects so far.
@@ -105,6 +164,8 @@ pub struct Counts {
     pub feedback: u64,
     /// Miscovered feedback (err_t = 1).
     pub miscovered: u64,
+    /// Persisted-latent updates (probe assimilations and re-assimilations).
+    pub probe_updates: u64,
 }
 
 /// The decision node's logic and state, without any I/O.
@@ -113,11 +174,15 @@ pub struct Engine {
     cfg: NodeConfig,
     head: Head,
     aci: Aci,
+    acquisition: Option<Acquisition>,
+    acq_scratch: AcquisitionScratch,
+    rescore: Workspace,
     decisions: HashMap<u64, Remembered>,
     order: VecDeque<(u64, u64)>,
     generation: u64,
-    sense_used: HashMap<u64, u32>,
+    scenes: HashMap<u64, SceneState>,
     scene_order: VecDeque<u64>,
+    probe_order: VecDeque<(u64, u64)>,
     counts: Counts,
 }
 
@@ -129,8 +194,23 @@ impl Engine {
     /// A fresh engine for a bundle and a validated config.
     ///
     /// # Errors
-    /// [`Error::ConfigField`] when the ACI settings do not suit the calibration.
+    /// [`Error::ConfigField`] when the ACI settings do not suit the calibration,
+    /// [`Error::BundleField`] when the acquisition regressor's `n_viewpoints`
+    /// differs from `[decision].n_viewpoints`.
     pub fn new(bundle: &Bundle, cfg: NodeConfig) -> Result<Self> {
+        if let Some(acq) = &bundle.acquisition
+            && acq.n_viewpoints() != cfg.decision.n_viewpoints as usize
+        {
+            return Err(Error::BundleField {
+                file: bundle.dir.join(outcome_head::acquisition::ACQ_JSON),
+                field: "n_viewpoints".into(),
+                reason: format!(
+                    "{} differs from [decision].n_viewpoints = {} of the node config",
+                    acq.n_viewpoints(),
+                    cfg.decision.n_viewpoints
+                ),
+            });
+        }
         let aci = Aci::with_config(
             bundle.calibration.clone(),
             AciConfig {
@@ -149,13 +229,32 @@ impl Engine {
             cfg,
             head: bundle.head.clone(),
             aci,
+            acquisition: bundle.acquisition.clone(),
+            acq_scratch: AcquisitionScratch::default(),
+            rescore: Workspace::default(),
             decisions: HashMap::new(),
             order: VecDeque::new(),
             generation: 0,
-            sense_used: HashMap::new(),
+            scenes: HashMap::new(),
             scene_order: VecDeque::new(),
+            probe_order: VecDeque::new(),
             counts: Counts::default(),
         })
+    }
+
+    /// Whether sense verdicts can be issued (the bundle has acquisition files).
+    pub fn sensing_enabled(&self) -> bool {
+        self.acquisition.is_some()
+    }
+
+    /// The scene's persisted latent, if it has one.
+    pub fn persisted_latent(&self, scene: u64) -> Option<&Gaussian> {
+        self.scenes.get(&scene).and_then(|s| s.persisted.as_ref()).map(|(g, _)| g)
+    }
+
+    /// The seq of the scene's outstanding sense verdict, if any.
+    pub fn outstanding_sense(&self, scene: u64) -> Option<u64> {
+        self.scenes.get(&scene).and_then(|s| s.outstanding_sense)
     }
 
     /// The config.
@@ -189,6 +288,13 @@ impl Engine {
         }
         if m.n_cand as usize > MAX_CAND {
             return reject(RejectCode::NCand, format!("n_cand = {} exceeds {MAX_CAND}", m.n_cand));
+        }
+        let nv = self.cfg.decision.n_viewpoints;
+        if m.view_count == 0 || m.view_count > nv {
+            return reject(
+                RejectCode::ViewpointOutOfRange,
+                format!("view_count = {} is not in 1..={nv}", m.view_count),
+            );
         }
         for (name, v) in [("mu", &m.mu[..d]), ("logvar", &m.logvar[..d])] {
             if let Some(i) = first_non_finite(v) {
@@ -226,12 +332,27 @@ impl Engine {
         None
     }
 
+    fn message_latent(&self, m: &LatentMsg) -> Gaussian {
+        let d = self.head.latent_dim();
+        Gaussian { mu: m.mu[..d].to_vec(), logvar: m.logvar[..d].to_vec() }
+    }
+
     /// Stage 1: validation, candidates, samples, s and v. Pure in `self`.
+    /// A latent without new-prior flags is scored on the scene's persisted
+    /// latent as it stands now (stage 2 checks it is still the one to use).
     pub fn score(&self, m: &LatentMsg, ws: &mut Workspace) -> Scored {
         if let Some(reject) = self.validate(m, &self.cfg.action_space) {
             return Scored { reject: Some(reject), ..Scored::default() };
         }
-        let d = self.head.latent_dim();
+        let latent = match self.persisted_latent(m.scene_id) {
+            Some(p) if m.flags & NEW_PRIOR == 0 => p.clone(),
+            _ => self.message_latent(m),
+        };
+        self.score_on(m, latent, ws)
+    }
+
+    /// Candidates, samples, s and v of a validated message on `latent`.
+    fn score_on(&self, m: &LatentMsg, latent: Gaussian, ws: &mut Workspace) -> Scored {
         let mut out = Scored::default();
         if m.n_cand == 0 {
             out.from_rho = true;
@@ -240,8 +361,8 @@ impl Engine {
             out.cand = m.cand[..m.n_cand as usize].iter().flatten().copied().collect();
         }
         let result = self.head.mixture_into(
-            &m.mu[..d],
-            &m.logvar[..d],
+            &latent.mu,
+            &latent.logvar,
             &out.cand,
             self.cfg.decision.k,
             self.cfg.node.seed,
@@ -258,6 +379,7 @@ impl Engine {
         }
         out.s = ws.mix.s.clone();
         out.v = ws.mix.v.clone();
+        out.scored_on = Some(latent);
         out
     }
 
@@ -296,7 +418,14 @@ impl Engine {
 
     /// Keeps what feedback on the decision `msg` will need: the executed
     /// action's s and the filter level the decision used.
-    fn remember(&mut self, msg: &DecisionMsg, verdict: Verdict, q_hat: f64, alpha_t: f64) {
+    fn remember(
+        &mut self,
+        msg: &DecisionMsg,
+        verdict: Verdict,
+        q_hat: f64,
+        alpha_t: f64,
+        latent: Option<(Gaussian, u32)>,
+    ) {
         self.generation += 1;
         let seq = msg.seq;
         let entry = Remembered {
@@ -308,6 +437,8 @@ impl Engine {
             alpha_t,
             feedback_seen: false,
             generation: self.generation,
+            action: msg.action,
+            latent,
         };
         self.decisions.insert(seq, entry);
         self.order.push_back((seq, self.generation));
@@ -321,20 +452,194 @@ impl Engine {
     }
 
     fn sense_left(&self, scene: u64) -> u32 {
-        self.cfg.decision.sense_budget.saturating_sub(self.sense_used.get(&scene).copied().unwrap_or(0))
+        let used = self.scenes.get(&scene).map_or(0, |s| s.sense_used);
+        self.cfg.decision.sense_budget.saturating_sub(used)
     }
 
-    fn use_sense(&mut self, scene: u64) {
-        let used = self.sense_used.entry(scene).or_insert(0);
-        if *used == 0 {
+    /// The scene's state, created (and the oldest scene forgotten beyond
+    /// `node.decision_memory` scenes) when it has none.
+    fn scene_mut(&mut self, scene: u64) -> &mut SceneState {
+        if !self.scenes.contains_key(&scene) {
             self.scene_order.push_back(scene);
-        }
-        *used += 1;
-        while self.scene_order.len() > self.cfg.node.decision_memory {
-            if let Some(old) = self.scene_order.pop_front() {
-                self.sense_used.remove(&old);
+            while self.scene_order.len() > self.cfg.node.decision_memory {
+                if let Some(old) = self.scene_order.pop_front() {
+                    self.scenes.remove(&old);
+                }
             }
         }
+        self.scenes.entry(scene).or_default()
+    }
+
+    fn use_sense(&mut self, scene: u64, seq: u64) {
+        let state = self.scene_mut(scene);
+        state.sense_used += 1;
+        state.outstanding_sense = Some(seq);
+    }
+
+    /// Stores an assimilated probe; beyond `node.decision_memory` probes over
+    /// all scenes the oldest is forgotten.
+    fn store_probe(&mut self, scene: u64, probe: Probe) {
+        self.scene_mut(scene).probes.push_back(probe);
+        self.probe_order.push_back((scene, probe.decision_seq));
+        while self.probe_order.len() > self.cfg.node.decision_memory {
+            if let Some((old_scene, old_seq)) = self.probe_order.pop_front()
+                && let Some(state) = self.scenes.get_mut(&old_scene)
+                && state.probes.front().is_some_and(|p| p.decision_seq == old_seq)
+            {
+                state.probes.pop_front();
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)] // one record field each
+    fn probe_record(
+        &self,
+        kind: &str,
+        seq: u64,
+        scene_id: u64,
+        probes: Vec<u64>,
+        prior: &Gaussian,
+        posterior: &Gaussian,
+        last: Option<&Assimilation>,
+        error: Option<String>,
+    ) -> ProbeRecord {
+        let p = &self.cfg.probe;
+        ProbeRecord {
+            kind: kind.into(),
+            seq,
+            scene_id,
+            probes,
+            seed: self.cfg.node.seed,
+            steps: p.steps,
+            samples: p.samples,
+            step_size: J32(p.step_size),
+            trust_radius: J32(p.trust_radius),
+            lambda: J32(p.tta().lambda),
+            prior_mu: j32s(&prior.mu),
+            prior_logvar: j32s(&prior.logvar),
+            mu: j32s(&posterior.mu),
+            logvar: j32s(&posterior.logvar),
+            losses: last.map(|a| a.losses.iter().map(|&l| J64(l)).collect()).unwrap_or_default(),
+            mean_shift: J64(last.map_or(0.0, |a| a.mean_shift)),
+            error,
+        }
+    }
+
+    /// One probe update (Eq. tta) from `prior`, ChaCha stream `decision_seq`
+    /// of the node seed; an error or a non-finite posterior is reported.
+    fn assimilate_one(&self, prior: &Gaussian, probe: &Probe) -> std::result::Result<Assimilation, String> {
+        let res = self
+            .head
+            .assimilate_probe(
+                prior,
+                &probe.action,
+                probe.outcome,
+                &self.cfg.probe.tta(),
+                self.cfg.node.seed,
+                probe.decision_seq,
+            )
+            .map_err(|e| e.to_string())?;
+        if !finite(&res.posterior) {
+            return Err(format!("probe {}: the posterior is not finite", probe.decision_seq));
+        }
+        Ok(res)
+    }
+
+    /// A new prior for the scene: its stored probes are assimilated again
+    /// from it, in order, and the result persisted. `None` (and no persisted
+    /// latent) when the scene has no stored probes.
+    fn reassimilate(&mut self, m: &LatentMsg, prior: &Gaussian) -> Option<(ProbeRecord, Option<(Gaussian, u32)>)> {
+        let probes: Vec<Probe> = self.scenes.get(&m.scene_id).map(|s| s.probes.iter().copied().collect())?;
+        if probes.is_empty() {
+            if let Some(state) = self.scenes.get_mut(&m.scene_id) {
+                state.persisted = None;
+            }
+            return None;
+        }
+        let mut q = prior.clone();
+        let mut last = None;
+        let mut error = None;
+        for probe in &probes {
+            match self.assimilate_one(&q, probe) {
+                Ok(res) => {
+                    q = res.posterior.clone();
+                    last = Some(res);
+                }
+                Err(e) => {
+                    error = Some(e);
+                    break;
+                }
+            }
+        }
+        let persisted = error.is_none().then(|| (q.clone(), probes.len() as u32));
+        let seqs = probes.iter().map(|p| p.decision_seq).collect();
+        let shown = if error.is_none() { &q } else { prior };
+        let record = self.probe_record("reassimilated", m.seq, m.scene_id, seqs, prior, shown, last.as_ref(), error);
+        self.counts.probe_updates += 1;
+        if let Some(state) = self.scenes.get_mut(&m.scene_id) {
+            state.persisted = persisted.clone();
+        }
+        Some((record, persisted))
+    }
+
+    /// The verdict-3 answer to a latent.
+    fn reject_latent(
+        &mut self,
+        m: &LatentMsg,
+        mut msg: DecisionMsg,
+        rej: Reject,
+        filter: Filter,
+        rng: RngRecord,
+        probe: Option<ProbeRecord>,
+    ) -> LatentOutcome {
+        msg.verdict = Verdict::Rejected as u32;
+        msg.reject_code = rej.code as u32;
+        msg.n_cand = m.n_cand;
+        self.counts.verdicts[Verdict::Rejected as usize] += 1;
+        let (count_total, count_code) = self.count_reject(rej.code);
+        self.remember(&msg, Verdict::Rejected, filter.q_hat, filter.alpha_t, None);
+        let record = DecisionRecord {
+            seq: m.seq,
+            scene_id: m.scene_id,
+            stamp_ns: m.stamp_ns,
+            verdict: msg.verdict,
+            verdict_name: Verdict::Rejected.name().into(),
+            reject_code: msg.reject_code,
+            reject_name: Some(rej.code.name().into()),
+            action_index: -1,
+            viewpoint: -1,
+            n_filtered: 0,
+            n_cand: m.n_cand,
+            action: j32s(&msg.action),
+            s: J32(0.0),
+            v: J32(0.0),
+            u: J32(0.0),
+            q_hat: J64(filter.q_hat),
+            alpha_t: filter.alpha_t,
+            candidates: "none".into(),
+            cand: Vec::new(),
+            cand_s: Vec::new(),
+            cand_v: Vec::new(),
+            filtered: Vec::new(),
+            sense_budget_left: self.sense_left(m.scene_id),
+            alpha: Vec::new(),
+            sense_response_to: None,
+            latent_used: None,
+            rng,
+            payload: hex(bytes_of(&msg)),
+            timing: DecisionTiming::default(),
+        };
+        let reject = RejectRecord {
+            kind: "latent".into(),
+            seq: m.seq,
+            scene_id: m.scene_id,
+            code: rej.code as u32,
+            name: rej.code.name().into(),
+            detail: rej.detail,
+            count_total,
+            count_code,
+        };
+        LatentOutcome { msg, record, reject: Some(reject), probe }
     }
 
     /// Stage 2: the verdict, in input order. Updates the decision memory and
@@ -360,52 +665,60 @@ impl Engine {
             alpha_t: alpha32,
             ..DecisionMsg::default()
         };
+        let mut reject = scored.reject.clone();
+        let mut sense_response_to = None;
+        if reject.is_none() && m.flags & LATENT_FLAG_SENSE_RESPONSE != 0 {
+            match self.outstanding_sense(m.scene_id) {
+                Some(seq) => sense_response_to = Some(seq),
+                None => {
+                    reject = Some(Reject {
+                        code: RejectCode::SenseUnknownScene,
+                        detail: format!("scene {} has no outstanding sense verdict", m.scene_id),
+                    });
+                }
+            }
+        }
+        if let Some(rej) = reject {
+            return self.reject_latent(m, msg, rej, filter, rng, None);
+        }
+
+        // The latent this decision uses (docs/sensing.md).
+        let mut probe = None;
+        let message = self.message_latent(m);
+        let (latent, source, carried) = if m.flags & NEW_PRIOR != 0 {
+            if sense_response_to.is_some()
+                && let Some(state) = self.scenes.get_mut(&m.scene_id)
+            {
+                state.outstanding_sense = None;
+            }
+            match self.reassimilate(m, &message) {
+                Some((record, Some((q, n)))) => {
+                    probe = Some(record);
+                    (q, "reassimilated", n)
+                }
+                Some((record, None)) => {
+                    probe = Some(record);
+                    (message, "message", 0)
+                }
+                None => (message, "message", 0),
+            }
+        } else if let Some(state) = self.scenes.get(&m.scene_id)
+            && let Some((q, n)) = &state.persisted
+        {
+            (q.clone(), "persisted", *n)
+        } else {
+            (message, "message", 0)
+        };
+        let scored = if scored.scored_on.as_ref().is_some_and(|g| same_bits(g, &latent)) {
+            scored
+        } else {
+            let mut ws = std::mem::take(&mut self.rescore);
+            let again = self.score_on(m, latent.clone(), &mut ws);
+            self.rescore = ws;
+            again
+        };
         if let Some(rej) = scored.reject {
-            msg.verdict = Verdict::Rejected as u32;
-            msg.reject_code = rej.code as u32;
-            msg.n_cand = m.n_cand;
-            self.counts.verdicts[Verdict::Rejected as usize] += 1;
-            let (count_total, count_code) = self.count_reject(rej.code);
-            self.remember(&msg, Verdict::Rejected, filter.q_hat, filter.alpha_t);
-            let record = DecisionRecord {
-                seq: m.seq,
-                scene_id: m.scene_id,
-                stamp_ns: m.stamp_ns,
-                verdict: msg.verdict,
-                verdict_name: Verdict::Rejected.name().into(),
-                reject_code: msg.reject_code,
-                reject_name: Some(rej.code.name().into()),
-                action_index: -1,
-                viewpoint: -1,
-                n_filtered: 0,
-                n_cand: m.n_cand,
-                action: j32s(&msg.action),
-                s: J32(0.0),
-                v: J32(0.0),
-                u: J32(0.0),
-                q_hat: J64(filter.q_hat),
-                alpha_t: filter.alpha_t,
-                candidates: "none".into(),
-                cand: Vec::new(),
-                cand_s: Vec::new(),
-                cand_v: Vec::new(),
-                filtered: Vec::new(),
-                sense_budget_left: self.sense_left(m.scene_id),
-                rng,
-                payload: hex(bytes_of(&msg)),
-                timing: DecisionTiming::default(),
-            };
-            let reject = RejectRecord {
-                kind: "latent".into(),
-                seq: m.seq,
-                scene_id: m.scene_id,
-                code: rej.code as u32,
-                name: rej.code.name().into(),
-                detail: rej.detail,
-                count_total,
-                count_code,
-            };
-            return LatentOutcome { msg, record, reject: Some(reject) };
+            return self.reject_latent(m, msg, rej, filter, rng, probe);
         }
 
         let n = scored.s.len();
@@ -424,8 +737,27 @@ impl Engine {
             }
             best
         };
-        let sense = (u as f64) > self.cfg.decision.tau_u && self.sense_left(m.scene_id) > 0;
-        let (verdict, chosen) = if sense {
+        // Sense (Algorithm 2): b* = argmax_b alpha_omega on the latent used.
+        let mut alpha = Vec::new();
+        let mut viewpoint = None;
+        if let Some(acq) = &self.acquisition
+            && (u as f64) > self.cfg.decision.tau_u
+            && self.sense_left(m.scene_id) > 0
+        {
+            alpha = vec![0.0_f32; acq.n_viewpoints()];
+            let best = acq
+                .scores_into(&latent.mu, &latent.logvar, &mut alpha, &mut self.acq_scratch)
+                .map_err(|e| e.to_string())
+                .and_then(|()| argmax_first(&alpha).ok_or_else(|| format!("alpha_omega gave {alpha:?}")));
+            match best {
+                Ok(b) => viewpoint = Some(b),
+                Err(detail) => {
+                    let rej = Reject { code: RejectCode::Internal, detail: format!("acquisition: {detail}") };
+                    return self.reject_latent(m, msg, rej, filter, rng, probe);
+                }
+            }
+        }
+        let (verdict, chosen) = if viewpoint.is_some() {
             (Verdict::Sense, None)
         } else if filtered.is_empty() {
             (Verdict::Abstain, None)
@@ -433,9 +765,9 @@ impl Engine {
             (Verdict::Act, argmax(&mut filtered.iter().copied()))
         };
         let reported = chosen.or_else(|| argmax(&mut (0..n)));
-        if verdict == Verdict::Sense {
-            self.use_sense(m.scene_id);
-            msg.viewpoint = (m.view_count % self.cfg.decision.n_viewpoints) as i32;
+        if let Some(b) = viewpoint {
+            self.use_sense(m.scene_id, m.seq);
+            msg.viewpoint = b as i32;
         }
         msg.verdict = verdict as u32;
         msg.n_filtered = filtered.len() as u32;
@@ -450,7 +782,14 @@ impl Engine {
             msg.action.copy_from_slice(&scored.cand[j * ACTION_DIM..(j + 1) * ACTION_DIM]);
         }
         self.counts.verdicts[verdict as usize] += 1;
-        self.remember(&msg, verdict, filter.q_hat, filter.alpha_t);
+        let latent_used = LatentUsedRecord {
+            source: source.into(),
+            probes: carried,
+            mu: if source == "message" { Vec::new() } else { j32s(&latent.mu) },
+            logvar: if source == "message" { Vec::new() } else { j32s(&latent.logvar) },
+        };
+        let keep = (verdict == Verdict::Act).then_some((latent, carried));
+        self.remember(&msg, verdict, filter.q_hat, filter.alpha_t, keep);
         let record = DecisionRecord {
             seq: m.seq,
             scene_id: m.scene_id,
@@ -475,11 +814,14 @@ impl Engine {
             cand_v: j32s(&scored.v),
             filtered: filtered.iter().map(|&j| j as u32).collect(),
             sense_budget_left: self.sense_left(m.scene_id),
+            alpha: j32s(&alpha),
+            sense_response_to,
+            latent_used: Some(latent_used),
             rng,
             payload: hex(bytes_of(&msg)),
             timing: DecisionTiming::default(),
         };
-        LatentOutcome { msg, record, reject: None }
+        LatentOutcome { msg, record, reject: None, probe }
     }
 
     /// Both stages for one latent.
@@ -499,9 +841,10 @@ impl Engine {
         if f.slip < 0.0 {
             return reject(RejectCode::FeedbackNegativeSlip, format!("slip = {}", f.slip));
         }
-        let Some(entry) = self.decisions.get(&f.decision_seq).copied() else {
+        let probe = f.flags & FEEDBACK_FLAG_PROBE != 0;
+        let Some(entry) = self.decisions.get(&f.decision_seq).cloned() else {
             return reject(
-                RejectCode::FeedbackUnknownDecision,
+                if probe { RejectCode::ProbeWithoutDecision } else { RejectCode::FeedbackUnknownDecision },
                 format!("no decision with seq {} in the last {}", f.decision_seq, self.cfg.node.decision_memory),
             );
         };
@@ -513,7 +856,7 @@ impl Engine {
         }
         if entry.verdict != Verdict::Act {
             return reject(
-                RejectCode::FeedbackNotActed,
+                if probe { RejectCode::ProbeWithoutDecision } else { RejectCode::FeedbackNotActed },
                 format!("decision {} was {}", f.decision_seq, entry.verdict.name()),
             );
         }
@@ -568,7 +911,10 @@ impl Engine {
                 let step = self.cfg.aci.enabled.then(|| self.aci.update(err));
                 self.counts.feedback += 1;
                 self.counts.miscovered += u64::from(err);
-                FeedbackOutcome::Applied(AciRecord {
+                let probe = (f.flags & FEEDBACK_FLAG_PROBE != 0 && self.cfg.probe.enabled)
+                    .then(|| self.assimilate_feedback(f, &entry))
+                    .flatten();
+                let aci = AciRecord {
                     decision_seq: f.decision_seq,
                     scene_id: f.scene_id,
                     action_index: entry.action_index,
@@ -587,8 +933,51 @@ impl Engine {
                     err,
                     step,
                     alpha_next: self.aci.alpha_t(),
-                })
+                };
+                FeedbackOutcome::Applied(aci, probe)
             }
+        }
+    }
+
+    /// Probe assimilation of a valid `PROBE` feedback: from the latent its
+    /// decision used, with the decision's action and the observed outcome,
+    /// stream `decision_seq`; the posterior becomes the scene's persisted
+    /// latent and the probe is stored for re-assimilation.
+    fn assimilate_feedback(&mut self, f: &FeedbackMsg, entry: &Remembered) -> Option<Box<ProbeRecord>> {
+        let (prior, carried) = entry.latent.clone()?;
+        let probe = Probe {
+            decision_seq: f.decision_seq,
+            action: entry.action,
+            outcome: Outcome { success: f.success == 1, margin: f.margin, slip: f.slip },
+        };
+        self.counts.probe_updates += 1;
+        let seqs = vec![f.decision_seq];
+        match self.assimilate_one(&prior, &probe) {
+            Ok(res) => {
+                let record = self.probe_record(
+                    "probe",
+                    f.decision_seq,
+                    f.scene_id,
+                    seqs,
+                    &prior,
+                    &res.posterior,
+                    Some(&res),
+                    None,
+                );
+                self.store_probe(f.scene_id, probe);
+                self.scene_mut(f.scene_id).persisted = Some((res.posterior, carried + 1));
+                Some(Box::new(record))
+            }
+            Err(e) => Some(Box::new(self.probe_record(
+                "probe",
+                f.decision_seq,
+                f.scene_id,
+                seqs,
+                &prior,
+                &prior,
+                None,
+                Some(e),
+            ))),
         }
     }
 }

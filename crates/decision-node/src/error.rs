@@ -35,6 +35,10 @@ pub enum Error {
     /// The bundle's head is refused (the message names the file and tensor or field).
     #[error("bundle head: {0}")]
     Head(#[from] outcome_head::Error),
+    /// The bundle's acquisition files are refused (the message names the file
+    /// and tensor or field).
+    #[error("bundle acquisition: {0}")]
+    Acquisition(outcome_head::Error),
     /// The bundle's calibration is refused (the message names the file and field).
     #[error("bundle calibration: {0}")]
     Calibration(#[from] conformal::Error),

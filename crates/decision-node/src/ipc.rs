@@ -158,8 +158,39 @@ pub fn config_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
             "latent_dim": bundle.head.latent_dim(),
             "head_parameters": bundle.head.n_parameters(),
         },
+        "sensing": sensing_record(bundle, cfg),
         "message_types": crate::msg::layout(),
     })
+}
+
+/// The `sensing` part of the `/ob/config` record: whether sense verdicts can
+/// be issued (the bundle has acquisition files) and the regressor loaded.
+pub fn sensing_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
+    match &bundle.acquisition {
+        Some(acq) => serde_json::json!({
+            "enabled": true,
+            "reason": "bundle has acquisition.json + acquisition.safetensors",
+            "n_viewpoints": acq.n_viewpoints(),
+            "acquisition": {
+                "latent_dim": acq.latent_dim(),
+                "hidden": acq.spec().hidden,
+                "config_hash": acq.spec().config_hash,
+                "parameters": acq.n_parameters(),
+                "sha256": {
+                    "acquisition.json": bundle.manifest.pointer("/files/acquisition.json"),
+                    "acquisition.safetensors": bundle.manifest.pointer("/files/acquisition.safetensors"),
+                },
+            },
+            "probe_enabled": cfg.probe.enabled,
+        }),
+        None => serde_json::json!({
+            "enabled": false,
+            "reason": "the bundle has no acquisition files: no sense verdict is issued",
+            "n_viewpoints": cfg.decision.n_viewpoints,
+            "acquisition": null,
+            "probe_enabled": cfg.probe.enabled,
+        }),
+    }
 }
 
 /// Runs the node until SIGTERM/SIGINT (or the stop flag), then finishes the log.

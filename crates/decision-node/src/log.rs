@@ -28,15 +28,18 @@ pub const TOPIC_FEEDBACK: &str = "/ob/feedback";
 pub const TOPIC_ACI: &str = "/ob/aci";
 /// Channel of rejects.
 pub const TOPIC_REJECT: &str = "/ob/reject";
+/// Channel of persisted-latent updates (probe assimilation, docs/sensing.md).
+pub const TOPIC_PROBE: &str = "/ob/probe";
 
 /// (topic, schema name, schema text), in channel-id order.
-pub const CHANNELS: [(&str, &str, &str); 6] = [
+pub const CHANNELS: [(&str, &str, &str); 7] = [
     (TOPIC_CONFIG, "ob.log.Config.v1", include_str!("../schemas/ob.log.Config.v1.json")),
     (TOPIC_LATENT, "ob.log.Latent.v1", include_str!("../schemas/ob.log.Latent.v1.json")),
     (TOPIC_DECISION, "ob.log.Decision.v1", include_str!("../schemas/ob.log.Decision.v1.json")),
     (TOPIC_FEEDBACK, "ob.log.Feedback.v1", include_str!("../schemas/ob.log.Feedback.v1.json")),
     (TOPIC_ACI, "ob.log.Aci.v1", include_str!("../schemas/ob.log.Aci.v1.json")),
     (TOPIC_REJECT, "ob.log.Reject.v1", include_str!("../schemas/ob.log.Reject.v1.json")),
+    (TOPIC_PROBE, "ob.log.Probe.v1", include_str!("../schemas/ob.log.Probe.v1.json")),
 ];
 
 /// A log channel.
@@ -54,6 +57,8 @@ pub enum Channel {
     Aci = 4,
     /// `/ob/reject`.
     Reject = 5,
+    /// `/ob/probe`.
+    Probe = 6,
 }
 
 fn wall_ns() -> u64 {
@@ -64,8 +69,8 @@ fn wall_ns() -> u64 {
 pub struct LogWriter {
     writer: Option<mcap::Writer<BufWriter<File>>>,
     path: PathBuf,
-    ids: [u16; 6],
-    sequence: [u32; 6],
+    ids: [u16; 7],
+    sequence: [u32; 7],
     pending: usize,
     flush_every: usize,
     written: u64,
@@ -79,7 +84,7 @@ impl std::fmt::Debug for LogWriter {
 }
 
 impl LogWriter {
-    /// Creates `path` (and its folder) and registers the six channels.
+    /// Creates `path` (and its folder) and registers the seven channels.
     ///
     /// # Errors
     /// [`Error::Io`] or [`Error::Mcap`] naming the file.
@@ -92,7 +97,7 @@ impl LogWriter {
         let mcap_err = |e: mcap::McapError| Error::Mcap { file: path.clone(), message: e.to_string() };
         let opts = mcap::WriteOptions::new().profile("").library(concat!("decision-node ", env!("CARGO_PKG_VERSION")));
         let mut writer = mcap::Writer::with_options(BufWriter::with_capacity(1 << 16, file), opts).map_err(mcap_err)?;
-        let mut ids = [0_u16; 6];
+        let mut ids = [0_u16; 7];
         for (i, (topic, name, schema)) in CHANNELS.iter().enumerate() {
             let sid = writer.add_schema(name, "jsonschema", schema.as_bytes()).map_err(mcap_err)?;
             ids[i] = writer.add_channel(sid, topic, "json", &BTreeMap::new()).map_err(mcap_err)?;
@@ -101,7 +106,7 @@ impl LogWriter {
             writer: Some(writer),
             path,
             ids,
-            sequence: [0; 6],
+            sequence: [0; 7],
             pending: 0,
             flush_every: flush_every.clamp(1, 64),
             written: 0,

@@ -14,9 +14,17 @@ pub const MAX_CAND: usize = 32;
 /// Dimension of one action (Eq. action: translation, axis-angle, width).
 pub const ACTION_DIM: usize = 7;
 
-/// `flags` bit 0 of a [`LatentMsg`]: the prior was re-encoded after a
-/// perturbing probe.
+/// `flags` bit 0 of a [`LatentMsg`] (`PRIOR_REENCODED`): the prior was
+/// re-encoded after a scene-perturbing probe (a new prior, docs/sensing.md).
 pub const LATENT_FLAG_REENCODED: u32 = 1;
+/// `flags` bit 1 of a [`LatentMsg`] (`SENSE_RESPONSE`): the latent encodes the
+/// view set extended by the viewpoint the node named in its sense verdict for
+/// this scene (a new prior; needs an outstanding sense verdict, else code 8).
+pub const LATENT_FLAG_SENSE_RESPONSE: u32 = 2;
+/// `flags` bit 0 of a [`FeedbackMsg`] (`PROBE`): the task continues; the
+/// outcome is assimilated as a probe (Eq. tta) and the updated latent is
+/// persisted for the scene's next decision.
+pub const FEEDBACK_FLAG_PROBE: u32 = 1;
 
 /// One encoded observation, sensor node -> decision node (1448 bytes).
 #[repr(C)]
@@ -35,7 +43,7 @@ pub struct LatentMsg {
     pub n_cand: u32,
     /// Number of views fused into this encoding.
     pub view_count: u32,
-    /// Bit 0: prior re-encoded after a perturbing probe.
+    /// Bit 0 `PRIOR_REENCODED`, bit 1 `SENSE_RESPONSE` (other bits ignored).
     pub flags: u32,
     /// Encoder mean.
     pub mu: [f32; MAX_LATENT_DIM],
@@ -118,7 +126,7 @@ pub struct FeedbackMsg {
     pub margin: f32,
     /// Post-lift slip magnitude (>= 0).
     pub slip: f32,
-    /// Reserved, 0.
+    /// Bit 0 `PROBE` (other bits ignored).
     pub flags: u32,
 }
 
@@ -176,6 +184,10 @@ pub enum RejectCode {
     CandidateOutOfSpace = 6,
     /// The head produced a non-finite s (should not happen with finite input).
     Internal = 7,
+    /// A `SENSE_RESPONSE` latent for a scene without an outstanding sense verdict.
+    SenseUnknownScene = 8,
+    /// `view_count` is 0 or above `n_viewpoints`.
+    ViewpointOutOfRange = 9,
     /// Feedback for a decision the node does not know (never made, or
     /// evicted from the decision memory).
     FeedbackUnknownDecision = 101,
@@ -191,11 +203,14 @@ pub enum RejectCode {
     FeedbackNotActed = 106,
     /// Feedback for this decision was already received.
     FeedbackDuplicate = 107,
+    /// A `PROBE` feedback whose decision is unknown or was not an act
+    /// (takes precedence over 101 and 106 when the `PROBE` bit is set).
+    ProbeWithoutDecision = 108,
 }
 
 impl RejectCode {
     /// All codes, in code order.
-    pub const ALL: [RejectCode; 14] = [
+    pub const ALL: [RejectCode; 17] = [
         Self::LatentDim,
         Self::NCand,
         Self::NonFiniteLatent,
@@ -203,6 +218,8 @@ impl RejectCode {
         Self::NonFiniteCandidate,
         Self::CandidateOutOfSpace,
         Self::Internal,
+        Self::SenseUnknownScene,
+        Self::ViewpointOutOfRange,
         Self::FeedbackUnknownDecision,
         Self::FeedbackBadSuccess,
         Self::FeedbackNonFinite,
@@ -210,6 +227,7 @@ impl RejectCode {
         Self::FeedbackSceneMismatch,
         Self::FeedbackNotActed,
         Self::FeedbackDuplicate,
+        Self::ProbeWithoutDecision,
     ];
 
     /// Snake-case name used in logs.
@@ -222,6 +240,8 @@ impl RejectCode {
             Self::NonFiniteCandidate => "non_finite_candidate",
             Self::CandidateOutOfSpace => "candidate_out_of_space",
             Self::Internal => "internal",
+            Self::SenseUnknownScene => "sense_unknown_scene",
+            Self::ViewpointOutOfRange => "viewpoint_out_of_range",
             Self::FeedbackUnknownDecision => "feedback_unknown_decision",
             Self::FeedbackBadSuccess => "feedback_bad_success",
             Self::FeedbackNonFinite => "feedback_non_finite",
@@ -229,6 +249,7 @@ impl RejectCode {
             Self::FeedbackSceneMismatch => "feedback_scene_mismatch",
             Self::FeedbackNotActed => "feedback_not_acted",
             Self::FeedbackDuplicate => "feedback_duplicate",
+            Self::ProbeWithoutDecision => "probe_without_decision",
         }
     }
 
@@ -262,7 +283,8 @@ pub fn decision_from_bytes(bytes: &[u8]) -> Option<DecisionMsg> {
 }
 
 /// Size, alignment, type name and field offsets of the three messages, the
-/// content of `schemas/messages.layout.json`.
+/// flag bits and the reject codes: the content of
+/// `schemas/messages.layout.json` (the Python twins are checked against it).
 pub fn layout() -> serde_json::Value {
     use std::mem::{align_of, offset_of, size_of};
     macro_rules! fields {
@@ -294,6 +316,12 @@ pub fn layout() -> serde_json::Value {
             "fields": fields!(FeedbackMsg; decision_seq: "u64", scene_id: "u64", stamp_ns: "u64",
                 success: "u8", pad: "u8[3]", margin: "f32", slip: "f32", flags: "u32"),
         },
+        "flags": {
+            "LatentMsg": {"PRIOR_REENCODED": LATENT_FLAG_REENCODED, "SENSE_RESPONSE": LATENT_FLAG_SENSE_RESPONSE},
+            "FeedbackMsg": {"PROBE": FEEDBACK_FLAG_PROBE},
+        },
+        "reject_codes": RejectCode::ALL.iter().map(|c| (c.name().to_string(), serde_json::Value::from(*c as u32)))
+            .collect::<serde_json::Map<_, _>>(),
     })
 }
 

@@ -294,12 +294,75 @@ pub struct DecisionRecord {
     pub filtered: Vec<u32>,
     /// Scene's remaining sensing budget after this decision.
     pub sense_budget_left: u32,
+    /// alpha_omega(mu, logvar, b) for every viewpoint b on the latent used
+    /// (sense verdicts only, else empty).
+    pub alpha: Vec<J32>,
+    /// For a `SENSE_RESPONSE` latent: the seq of the sense verdict it answers.
+    pub sense_response_to: Option<u64>,
+    /// The latent the decision was scored on (null when rejected).
+    pub latent_used: Option<LatentUsedRecord>,
     /// The seeded streams.
     pub rng: RngRecord,
     /// The published DecisionMsg, 96 bytes as lower-case hex (bit-exact).
     pub payload: String,
     /// Clock readings.
     pub timing: DecisionTiming,
+}
+
+/// The latent a decision was scored on (docs/sensing.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatentUsedRecord {
+    /// `"message"` (the latent as received), `"persisted"` (the scene's
+    /// latent after its probes) or `"reassimilated"` (a new prior with the
+    /// scene's stored probes re-assimilated).
+    pub source: String,
+    /// Probes the latent carries (0 for `"message"`).
+    pub probes: u32,
+    /// Mean, d values (empty for `"message"`: the `/ob/latent` record has it).
+    pub mu: Vec<J32>,
+    /// Log-variance, d values (empty for `"message"`).
+    pub logvar: Vec<J32>,
+}
+
+/// `/ob/probe`: one update of a scene's persisted latent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProbeRecord {
+    /// `"probe"` (a `PROBE` feedback was assimilated) or `"reassimilated"`
+    /// (a new prior; the scene's stored probes were assimilated again).
+    pub kind: String,
+    /// The feedback's `decision_seq` (probe) or the new prior's latent seq.
+    pub seq: u64,
+    /// Scene.
+    pub scene_id: u64,
+    /// Decision seqs of the probes assimilated, in order; each is the
+    /// ChaCha20 stream of its update (key: the node seed).
+    pub probes: Vec<u64>,
+    /// Node seed.
+    pub seed: u64,
+    /// Gradient steps per probe.
+    pub steps: usize,
+    /// Samples per step.
+    pub samples: usize,
+    /// Step size.
+    pub step_size: J32,
+    /// Trust radius.
+    pub trust_radius: J32,
+    /// KL weight (1).
+    pub lambda: J32,
+    /// The prior the first probe started from.
+    pub prior_mu: Vec<J32>,
+    /// Its log-variance.
+    pub prior_logvar: Vec<J32>,
+    /// The persisted latent's mean after the update.
+    pub mu: Vec<J32>,
+    /// Its log-variance.
+    pub logvar: Vec<J32>,
+    /// Objective before each step of the last probe's update.
+    pub losses: Vec<J64>,
+    /// ||mu' - mu|| of the last probe's update.
+    pub mean_shift: J64,
+    /// Why the update failed (the persisted latent is then unchanged), if it did.
+    pub error: Option<String>,
 }
 
 /// `/ob/aci`: one feedback-driven level update.

@@ -3,10 +3,12 @@
 //! Replay rebuilds the engine from the `/ob/config` record and the bundle,
 //! feeds the logged inputs (`/ob/latent`, `/ob/feedback`) in file order
 //! through the same code, and compares every output record (`/ob/decision`,
-//! `/ob/aci`, `/ob/reject`) with the logged one, field by field, after
+//! `/ob/aci`, `/ob/reject`, `/ob/probe`) with the logged one, field by field
+//! (as JSON text, so every float compares bit for bit, -0 included), after
 //! dropping the run-varying `timing` key. Decision payloads are compared as
-//! their 96 bytes. Scoring runs on `threads` threads; the result does not
-//! depend on it.
+//! their 96 bytes; the persisted latents (`/ob/probe`) and the latent each
+//! decision used (`latent_used`) are compared like every other field.
+//! Scoring runs on `threads` threads; the result does not depend on it.
 
 use serde_json::Value;
 
@@ -15,7 +17,8 @@ use crate::config::NodeConfig;
 use crate::decide::{Engine, FeedbackOutcome, Workspace};
 use crate::error::{Error, Result};
 use crate::log::{
-    LogContents, LoggedMessage, TOPIC_ACI, TOPIC_CONFIG, TOPIC_DECISION, TOPIC_FEEDBACK, TOPIC_LATENT, TOPIC_REJECT,
+    LogContents, LoggedMessage, TOPIC_ACI, TOPIC_CONFIG, TOPIC_DECISION, TOPIC_FEEDBACK, TOPIC_LATENT, TOPIC_PROBE,
+    TOPIC_REJECT,
 };
 use crate::msg::{LatentMsg, decision_from_bytes};
 use crate::record::{FeedbackRecord, LatentRecord, unhex};
@@ -131,7 +134,7 @@ fn diff(logged: &Value, replayed: &Value) -> Vec<String> {
                 if k == "payload" {
                     continue;
                 }
-                if a.get(k) != b.get(k) {
+                if a.get(k).map(Value::to_string) != b.get(k).map(Value::to_string) {
                     out.push(format!("{k}: logged {}, replayed {}", describe(a.get(k)), describe(b.get(k))));
                 }
             }
@@ -189,7 +192,7 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
                     serde_json::from_value(m.json.clone()).map_err(|e| record_err(log, m, e.to_string()))?;
                 inputs.push(Input::Feedback(r.to_msg()));
             }
-            TOPIC_DECISION | TOPIC_ACI | TOPIC_REJECT => expected.push(m),
+            TOPIC_DECISION | TOPIC_ACI | TOPIC_REJECT | TOPIC_PROBE => expected.push(m),
             TOPIC_CONFIG => return Err(record_err(log, m, "a second /ob/config record".into())),
             other => return Err(record_err(log, m, format!("unknown channel {other}"))),
         }
@@ -210,13 +213,21 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
             Input::Latent(m) => {
                 let s = scored.next().unwrap_or_default();
                 let out = engine.decide(m, s);
+                if let Some(p) = &out.probe {
+                    produced.push((TOPIC_PROBE, canonical(p), Some(m.seq)));
+                }
                 if let Some(rej) = &out.reject {
                     produced.push((TOPIC_REJECT, canonical(rej), Some(m.seq)));
                 }
                 produced.push((TOPIC_DECISION, canonical(&out.record), Some(m.seq)));
             }
             Input::Feedback(f) => match engine.on_feedback(f) {
-                FeedbackOutcome::Applied(rec) => produced.push((TOPIC_ACI, canonical(&rec), Some(f.decision_seq))),
+                FeedbackOutcome::Applied(rec, probe) => {
+                    produced.push((TOPIC_ACI, canonical(&rec), Some(f.decision_seq)));
+                    if let Some(p) = probe {
+                        produced.push((TOPIC_PROBE, canonical(&p), Some(f.decision_seq)));
+                    }
+                }
                 FeedbackOutcome::Rejected(_, rec) => {
                     produced.push((TOPIC_REJECT, canonical(&rec), Some(f.decision_seq)));
                 }

@@ -1,6 +1,7 @@
 //! One node session without the transport: the engine plus the MCAP log,
 //! processing inputs in arrival order exactly as the serving loop does
-//! (input record, stage 1, stage 2, publish, reject record, decision record).
+//! (input record, stage 1, stage 2, publish, probe record, reject record,
+//! decision record; for feedback: input record, aci or reject record, probe record).
 //! The serving loop ([`crate::ipc::serve`]), the benchmark and the tests all
 //! drive this one type, so what they log is what the node logs.
 
@@ -63,7 +64,13 @@ impl Session {
     ) -> Result<()> {
         self.log.write(Channel::Feedback, &FeedbackRecord::of(f, recv_ns))?;
         match self.engine.on_feedback(f) {
-            FeedbackOutcome::Applied(rec) => self.log.write(Channel::Aci, &rec),
+            FeedbackOutcome::Applied(rec, probe) => {
+                self.log.write(Channel::Aci, &rec)?;
+                match probe {
+                    Some(p) => self.log.write(Channel::Probe, &p),
+                    None => Ok(()),
+                }
+            }
             FeedbackOutcome::Rejected(msg, rec) => {
                 publish(msg)?;
                 self.log.write(Channel::Reject, &rec)
@@ -98,6 +105,9 @@ impl Session {
             let publish_ns = monotonic_ns();
             out.record.timing =
                 DecisionTiming { recv_ns: *recv_ns, publish_ns, latency_ns: publish_ns.saturating_sub(*recv_ns) };
+            if let Some(p) = &out.probe {
+                self.log.write(Channel::Probe, p)?;
+            }
             if let Some(rej) = &out.reject {
                 self.log.write(Channel::Reject, rej)?;
             }

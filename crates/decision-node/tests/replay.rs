@@ -97,6 +97,7 @@ fn a_changed_output_is_reported_as_the_first_divergence() {
             "/ob/decision" => Channel::Decision,
             "/ob/feedback" => Channel::Feedback,
             "/ob/aci" => Channel::Aci,
+            "/ob/probe" => Channel::Probe,
             _ => Channel::Reject,
         };
         if !done && m.topic == "/ob/decision" && json["cand_s"].as_array().is_some_and(|a| !a.is_empty()) {

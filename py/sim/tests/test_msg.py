@@ -65,3 +65,14 @@ def test_builders_fill_the_used_entries() -> None:
     assert m.cand[0][6] == pytest.approx(0.04) and m.cand[1][6] == 0.0
     f = msg.feedback(3, 4, success=1, slip=0.25)
     assert bytes(f)[24] == 1 and bytes(f)[25:28] == b"\0\0\0"
+
+
+def test_reject_codes_and_flags_match_rust() -> None:
+    layout = json.loads(LAYOUT.read_text())
+    assert msg.REJECT_CODES == layout["reject_codes"]
+    assert layout["flags"] == {
+        "LatentMsg": {"PRIOR_REENCODED": msg.PRIOR_REENCODED, "SENSE_RESPONSE": msg.SENSE_RESPONSE},
+        "FeedbackMsg": {"PROBE": msg.PROBE},
+    }
+    assert (msg.REJECT_CODES["sense_unknown_scene"], msg.REJECT_CODES["viewpoint_out_of_range"]) == (8, 9)
+    assert msg.REJECT_CODES["probe_without_decision"] == 108

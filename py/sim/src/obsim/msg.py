@@ -36,7 +36,8 @@ SENSE_RESPONSE = 1 << 1
 #: FeedbackMsg ``flags``: the task continues; assimilate this outcome as a probe (Eq. tta).
 PROBE = 1 << 0
 
-#: Reject codes (codes from 100 answer feedback), as in msg.rs.
+#: Reject codes (codes from 100 answer feedback), as in msg.rs (checked against
+#: the ``reject_codes`` of messages.layout.json by py/sim/tests/test_msg.py).
 REJECT_CODES = {
     "latent_dim": 1,
     "n_cand": 2,
@@ -45,6 +46,8 @@ REJECT_CODES = {
     "non_finite_candidate": 5,
     "candidate_out_of_space": 6,
     "internal": 7,
+    "sense_unknown_scene": 8,
+    "viewpoint_out_of_range": 9,
     "feedback_unknown_decision": 101,
     "feedback_bad_success": 102,
     "feedback_non_finite": 103,
@@ -52,6 +55,7 @@ REJECT_CODES = {
     "feedback_scene_mismatch": 105,
     "feedback_not_acted": 106,
     "feedback_duplicate": 107,
+    "probe_without_decision": 108,
 }
 
 #: QoS shared with crates/decision-node/src/ipc.rs (`Qos::with_buffer`).
