@@ -57,14 +57,25 @@ class NodeProc:
         return self.proc.wait(timeout=timeout_s)
 
 
-def start_node(node_bin: Path, tmp: Path, prefix: str | None = None, **node_keys: Any) -> NodeProc:
-    """Starts ``decision-node run`` on a unique prefix; returns once it is ready."""
+def start_node(
+    node_bin: Path,
+    tmp: Path,
+    prefix: str | None = None,
+    decision: dict[str, Any] | None = None,
+    **node_keys: Any,
+) -> NodeProc:
+    """Starts ``decision-node run`` on a unique prefix; returns once it is ready.
+
+    ``node_keys`` go to ``[node]``, ``decision`` overrides ``[decision]`` keys
+    (default ``k = 8``, ``tau_u = 0.05``)."""
     prefix = prefix or f"e2e-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     log = tmp / f"{prefix}.mcap"
     keys = {"prefix": prefix, "log": str(log), **node_keys}
     node_section = "\n".join(f"{k} = {json.dumps(v)}" for k, v in keys.items())
     cfg = tmp / f"{prefix}.toml"
-    cfg.write_text(f"[node]\n{node_section}\n\n[decision]\nk = 8\ntau_u = 0.05\n")
+    decision_keys = {"k": 8, "tau_u": 0.05, **(decision or {})}
+    decision_section = "\n".join(f"{k} = {json.dumps(v)}" for k, v in decision_keys.items())
+    cfg.write_text(f"[node]\n{node_section}\n\n[decision]\n{decision_section}\n")
     proc = subprocess.Popen(
         [str(node_bin), "run", "--bundle", str(FIXTURE), "--config", str(cfg)],
         stdout=subprocess.PIPE,

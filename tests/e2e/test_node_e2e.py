@@ -196,3 +196,106 @@ def test_two_prefixes_do_not_see_each_other(node_bin: Path, tmp_path: Path) -> N
     seqs_a = [r["seq"] for t, r in read_mcap_streaming(a.log)[0] if t == "/ob/latent"]
     seqs_b = [r["seq"] for t, r in read_mcap_streaming(b.log)[0] if t == "/ob/latent"]
     assert (seqs_a, seqs_b) == ([1], [2])
+
+
+def test_sense_response_and_probe_feedback_round_trip_and_replay(node_bin: Path, tmp_path: Path) -> None:
+    """The sense path and a PROBE feedback through the real node (docs/sensing.md):
+    the sense verdict names argmax alpha_omega (checked with the Rust
+    regressor through the bindings), the SENSE_RESPONSE latent answers it, a
+    PROBE feedback persists the Rust tta posterior that the scene's next
+    decision uses, rejects 8 and 108 come back typed, and replay is exact."""
+    import numpy as np
+
+    import outcome_bottleneck as ob
+
+    fixture = ROOT / "tests/fixtures/bundle-tiny"
+    acq = ob.Acquisition.load(fixture)
+    head = ob.Head.load(fixture)
+    node = start_node(node_bin, tmp_path, decision={"tau_u": 0.0, "sense_budget": 1})
+    svc = obsim_msg.Services(node.prefix)
+    svc.wait_for_node()
+    f32 = np.float32
+
+    def sync() -> None:
+        # Feedback is handled in order: the answer to a bad feedback means
+        # everything sent before it was processed.
+        svc.send_feedback(obsim_msg.feedback(10**9, 0, success=1))
+        (d,) = svc.wait_decisions(1)
+        assert d.reject_code == obsim_msg.REJECT_CODES["feedback_unknown_decision"]
+
+    seq = 0
+    acted = None
+    sensed = []
+    for scene in range(40):
+        seq += 1
+        first = _latent(seq, scene)
+        svc.send_latent(first)
+        d = svc.wait_decision(seq)
+        assert d.verdict == obsim_msg.VERDICT_SENSE, "tau_u = 0: every first latent of a scene senses"
+        mu = np.array(first.mu[:D], dtype=f32)
+        logvar = np.array(first.logvar[:D], dtype=f32)
+        assert d.viewpoint == acq.best_viewpoint(mu, logvar)
+        sensed.append(d.viewpoint)
+        seq += 1
+        resp = _latent(seq, scene)
+        resp.flags = obsim_msg.SENSE_RESPONSE
+        resp.view_count = 2
+        svc.send_latent(resp)
+        d = svc.wait_decision(seq)
+        assert d.verdict in (obsim_msg.VERDICT_ACT, obsim_msg.VERDICT_ABSTAIN), "budget spent: no sense"
+        if d.verdict == obsim_msg.VERDICT_ACT:
+            acted = (resp, d)
+            break
+    assert acted is not None, f"no act among {len(sensed)} scenes"
+    resp, d = acted
+    # The second answer to the same sense verdict is a typed reject (8).
+    seq += 1
+    again = _latent(seq, d.scene_id)
+    again.flags = obsim_msg.SENSE_RESPONSE
+    svc.send_latent(again)
+    rej = svc.wait_decision(seq)
+    assert rej.verdict == obsim_msg.VERDICT_REJECTED
+    assert rej.reject_code == obsim_msg.REJECT_CODES["sense_unknown_scene"]
+    # PROBE feedback: applied silently; an unknown decision gives 108.
+    svc.send_feedback(obsim_msg.feedback(d.seq, d.scene_id, success=0, margin=0.01, flags=obsim_msg.PROBE))
+    svc.send_feedback(obsim_msg.feedback(987654, d.scene_id, success=1, flags=obsim_msg.PROBE))
+    (fb,) = svc.wait_decisions(1)
+    assert (fb.seq, fb.reject_code) == (987654, obsim_msg.REJECT_CODES["probe_without_decision"])
+    sync()
+    seq += 1
+    svc.send_latent(_latent(seq, d.scene_id))
+    after = svc.wait_decision(seq)
+    assert after.verdict != obsim_msg.VERDICT_REJECTED
+    assert node.stop(signal.SIGTERM) == 0
+
+    msgs, error = read_mcap_streaming(node.log)
+    assert error is None
+    assert msgs[0][1]["sensing"]["enabled"] is True
+    probes = [r for t, r in msgs if t == "/ob/probe"]
+    assert len(probes) == 1 and probes[0]["kind"] == "probe" and probes[0]["probes"] == [d.seq]
+    want_mu, want_logvar, _ = head.assimilate_probe(
+        np.array(resp.mu[:D], dtype=f32),
+        np.array(resp.logvar[:D], dtype=f32),
+        np.array(list(d.action), dtype=f32),
+        False,
+        0.01,
+        0.0,
+        seed=0,
+        stream=d.seq,
+    )
+    assert np.array_equal(np.array(probes[0]["mu"], dtype=f32), want_mu)
+    assert np.array_equal(np.array(probes[0]["logvar"], dtype=f32), want_logvar)
+    decisions = {r["seq"]: r for t, r in msgs if t == "/ob/decision"}
+    used = decisions[seq]["latent_used"]
+    assert used["source"] == "persisted" and used["probes"] == 1
+    assert np.array_equal(np.array(used["mu"], dtype=f32), want_mu)
+    assert decisions[d.seq]["sense_response_to"] == d.seq - 1
+    assert len(decisions[d.seq - 1]["alpha"]) == acq.n_viewpoints
+    out = subprocess.run(
+        [str(node_bin), "replay", str(node.log), "--bundle", str(fixture)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "replay identical" in out.stdout
