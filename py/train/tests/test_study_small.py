@@ -193,8 +193,8 @@ def test_coverage_is_ordered_by_alpha(results: dict[str, dict[str, Any]]) -> Non
     pc = [r["all_pairs"]["pair_coverage"]["value"] for r in corpus]
     assert all(a >= b for a, b in itertools.pairwise(q)), q
     assert all(a >= b for a, b in itertools.pairwise(pc)), pc
-    ab = [r["all_pairs"]["abstention_rate"]["value"] for r in corpus]
-    assert all(a >= b for a, b in itertools.pairwise(ab)), ab
+    # (abstention is not monotone in alpha in general: below q_hat = 0.5 the singleton
+    # test is s >= 1 - q_hat, which tightens as q_hat falls)
     d = e3["drift"]
     for key in ("fixed", "aci"):
         assert d[key]["worst_window"] <= d[key]["marginal"] + 1e-12
@@ -247,6 +247,7 @@ def test_results_doc_has_every_table(study_dir: Path) -> None:
         "Table selective",
         "Table coverage",
         "Table drift",
+        "Fig. ident",
         "Table frontier",
         "E7 point estimate",
         "Table ablations",

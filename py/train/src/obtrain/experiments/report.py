@@ -494,11 +494,21 @@ def headline_checks(res: Path) -> list[tuple[str, bool | None, str]]:
         )
     if e3 is not None and e3.get("synthetic") is not None:
         lv = e3["synthetic"]["levels"]
-        devs = [abs((_val(r["coverage"]) or 0.0) - r["target"]) for r in lv]
+        n_test = int(e3["synthetic"]["corpus"]["scenes"].get("test", 0))
+
+        def bound(r: dict[str, Any]) -> float:
+            # 3 x the standard error of score.py: sqrt(a(1-a)/(n_cal+2) + a(1-a)/n_test)
+            a = float(r["alpha"])
+            return float(
+                3.0 * (a * (1 - a) / (int(r["n_calibration"]) + 2) + a * (1 - a) / max(n_test, 1)) ** 0.5
+            )
+
+        ok = all(abs((_val(r["coverage"]) or 0.0) - r["target"]) <= bound(r) for r in lv)
         out.append(
             (
-                "synthetic coverage tracks 0.98/0.95/0.90/0.80/0.70 (within 0.01)",
-                max(devs) <= 0.01,
+                "synthetic coverage tracks 0.98/0.95/0.90/0.80/0.70 (within 3 standard errors of "
+                "calibration + test sampling)",
+                ok,
                 "/".join(_f(r["coverage"]["value"]) for r in lv),
             )
         )
@@ -529,6 +539,18 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
         f"`{meta.get('config')}`). Scale: {meta.get('scale')}. Training seeds {meta.get('seeds')}; "
         f"{meta.get('parallel_fits')} fits at a time x {meta.get('threads')} torch thread(s) on "
         f"{meta.get('cpu_count')} CPUs; wall time {meta.get('timings_s', {}).get('total', 0):.0f} s.",
+        *([f"Note: {meta['note']}.", ""] if meta.get("note") else []),
+        *(
+            [
+                "This page comes from the CI-scale run (`make study-small`): a 481-scene corpus and "
+                "4-epoch small-CNN fits, orders of magnitude below the paper's training; it shows "
+                "the pipeline end to end and where this scale agrees or not, not a replication. "
+                "`make study` / `make paper` regenerate it at their scales.",
+                "",
+            ]
+            if meta.get("study") == "study-small"
+            else []
+        ),
         "Intervals are 95% scene-clustered bootstrap intervals (test scenes resampled; calibration held "
         "fixed); the paper gives none. Seeds and protocols: `obtrain.experiments.common`.",
         "",
@@ -544,6 +566,7 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
             ("E1", _e1),
             ("E2", _e2),
             ("E3", _e3),
+            ("E4", _e4),
             ("E5", _e5),
             ("E7", _e7),
             ("E8", _e8),
