@@ -224,6 +224,13 @@ fn print_summary(s: &serde_json::Value) {
     println!("coverage       {}  (empirical, executed actions)", get("/empirical_coverage"));
     println!("success (act)  {}", get("/success_rate_when_acting"));
     println!("alpha_t last   {}", get("/alpha_t_last"));
+    println!(
+        "sensing        enabled {}  probe updates {}  re-assimilations {}  decisions on persisted latents {}",
+        get("/sensing_enabled"),
+        get("/probe_updates"),
+        get("/reassimilations"),
+        get("/decisions_on_persisted_latents")
+    );
     println!("rejects        {}", get("/rejects"));
     println!(
         "latency (us)   p50 {}  p90 {}  p99 {}  max {}  (receive to publish, n = {})",

@@ -302,6 +302,7 @@ pub fn inspect(log: &LogContents) -> Value {
     let mut rejects = std::collections::BTreeMap::<String, u64>::new();
     let mut latency = Vec::new();
     let (mut n_latent, mut n_feedback, mut n_aci, mut n_err, mut n_success) = (0_u64, 0_u64, 0_u64, 0_u64, 0_u64);
+    let (mut n_probe, mut n_reassimilated, mut n_persisted_used) = (0_u64, 0_u64, 0_u64);
     let mut alpha_last = None;
     for m in &log.messages {
         match m.topic.as_str() {
@@ -314,7 +315,13 @@ pub fn inspect(log: &LogContents) -> Value {
                 if let Some(l) = m.json.pointer("/timing/latency_ns").and_then(Value::as_u64) {
                     latency.push(l);
                 }
+                let source = m.json.pointer("/latent_used/source").and_then(Value::as_str);
+                n_persisted_used += u64::from(source.is_some_and(|s| s != "message"));
             }
+            TOPIC_PROBE => match m.json.get("kind").and_then(Value::as_str) {
+                Some("reassimilated") => n_reassimilated += 1,
+                _ => n_probe += 1,
+            },
             TOPIC_ACI => {
                 n_aci += 1;
                 n_err += u64::from(m.json.get("err").and_then(Value::as_bool).unwrap_or(false));
@@ -351,6 +358,10 @@ pub fn inspect(log: &LogContents) -> Value {
         "empirical_coverage": rate(n_aci - n_err, n_aci),
         "success_rate_when_acting": rate(n_success, n_aci),
         "alpha_t_last": alpha_last,
+        "sensing_enabled": config.and_then(|c| c.pointer("/sensing/enabled")).cloned(),
+        "probe_updates": n_probe,
+        "reassimilations": n_reassimilated,
+        "decisions_on_persisted_latents": n_persisted_used,
         "rejects": rejects,
         "latency_recv_to_publish": latency_summary(&latency),
     })

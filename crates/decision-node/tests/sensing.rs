@@ -483,6 +483,13 @@ fn replay_is_bit_exact_with_probes_and_sensing_on_one_and_two_threads() {
         let report = replay(&log, &b, threads).unwrap();
         assert!(report.divergence.is_none(), "{}", report.divergence.unwrap());
     }
+    let summary = decision_node::replay::inspect(&log);
+    assert_eq!(summary["sensing_enabled"], true);
+    assert_eq!(
+        summary["probe_updates"].as_u64().unwrap() + summary["reassimilations"].as_u64().unwrap(),
+        count("/ob/probe") as u64
+    );
+    assert!(summary["decisions_on_persisted_latents"].as_u64().unwrap() > 0);
     let out = Command::new(env!("CARGO_BIN_EXE_decision-node"))
         .arg("replay")
         .arg(dir.path().join("two.mcap"))
