@@ -31,7 +31,7 @@ from obtrain.metrics import best_accuracy
 REPO = Path(__file__).resolve().parents[3]
 SMALL = REPO / "configs" / "study" / "small.toml"
 FIGURES = ("geosplit", "perobject", "riskcov", "coverage", "drift", "ident", "frontier")
-EXPS = ("E1", "E2", "E3", "E4", "E5", "E7", "E8", "E9")
+EXPS = ("E1", "E2", "E3", "E4", "E5", "E6", "E7", "E8", "E9")
 
 
 # --------------------------------------------------------------------------- fast pieces
@@ -249,6 +249,7 @@ def test_results_doc_has_every_table(study_dir: Path) -> None:
         "Table drift",
         "Fig. ident",
         "Table frontier",
+        "E6 active perception",
         "E7 point estimate",
         "Table ablations",
         "Table loo",

@@ -367,6 +367,29 @@ def _e5(d: dict[str, Any]) -> list[str]:
     return [*lines, "![frontier](RES/frontier.png)", ""]
 
 
+def _e6(d: dict[str, Any]) -> list[str]:
+    ap = d["active_perception"]
+    red = ap["reductions"]
+    pv = d.get("paper_values", {})
+    rows = [
+        ["random second view", _f(red["random_view"]), _f(pv.get("random_view_reduction"))],
+        [
+            "chosen by alpha_omega (independent scoring)",
+            _f(red["chosen_view"]),
+            _f(pv.get("chosen_view_reduction")),
+        ],
+        ["oracle argmax IG (independent scoring)", _f(red["oracle_view_independent"]), "--"],
+        ["oracle, reusing the selection draw", _f(red["oracle_view_reusing_selection_draw"]), "(discarded)"],
+    ]
+    lines = [
+        f"**E6 active perception** (reduction of ambiguity U by a second view; {ap['n_scenes']} test scenes, "
+        f"{ap['n_viewpoints']} ring views, K = {ap['k']})",
+        "",
+    ]
+    lines += _table(["second view", "reduction (ours)", "(paper)"], rows)
+    return [*lines, *(f"![{f[:-4]}](RES/{f})" for f in d.get("figures", [])), ""]
+
+
 def _e7(d: dict[str, Any]) -> list[str]:
     p = PAPER["point_estimate"]
     rows = []
@@ -568,6 +591,7 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
             ("E3", _e3),
             ("E4", _e4),
             ("E5", _e5),
+            ("E6", _e6),
             ("E7", _e7),
             ("E8", _e8),
             ("E9", _e9),
