@@ -530,3 +530,42 @@ fn channel(topic: &str) -> Channel {
         other => panic!("unknown channel {other}"),
     }
 }
+
+#[test]
+fn scene_state_and_stored_probes_are_bounded_by_decision_memory() {
+    let b = bundle();
+    let dir = tempfile::tempdir().unwrap();
+    let d = b.head.latent_dim();
+    let mut ws = Workspace::default();
+    // Sense state: the oldest of more than decision_memory scenes is forgotten.
+    let mut cfg = config(&dir.path().join("x.mcap"), 1);
+    cfg.decision.tau_u = 0.0;
+    cfg.node.decision_memory = 3;
+    let mut engine = Engine::new(&b, cfg).unwrap();
+    for scene in 0..5_u64 {
+        assert_eq!(engine.on_latent(&scene_latent(d, scene, scene), &mut ws).msg.verdict, Verdict::Sense as u32);
+    }
+    assert_eq!(engine.outstanding_sense(0), None);
+    assert_eq!(engine.outstanding_sense(4), Some(4));
+    let mut late = scene_latent(d, 10, 0);
+    late.flags = LATENT_FLAG_SENSE_RESPONSE;
+    assert_eq!(engine.on_latent(&late, &mut ws).msg.reject_code, RejectCode::SenseUnknownScene as u32);
+
+    // Stored probes: at most decision_memory over all scenes, oldest first.
+    let mut cfg = no_sense_config(&dir.path().join("y.mcap"));
+    cfg.node.decision_memory = 2;
+    let mut engine = Engine::new(&b, cfg).unwrap();
+    let mut probed = Vec::new();
+    let mut next = 0;
+    for _ in 0..3 {
+        let (_, act) = act_on_scene(&mut engine, &mut ws, d, 7, LATENT_FLAG_REENCODED, next..next + 300);
+        next = act.seq + 1;
+        assert!(matches!(engine.on_feedback(&probe_feedback(&act, 1)), FeedbackOutcome::Applied(_, Some(_))));
+        probed.push(act.seq);
+    }
+    let mut fresh = scene_latent(d, next, 7);
+    fresh.flags = LATENT_FLAG_REENCODED;
+    let out = engine.on_latent(&fresh, &mut ws);
+    assert_eq!(out.probe.unwrap().probes, probed[1..].to_vec());
+    assert_eq!(out.record.latent_used.unwrap().probes, 2);
+}
