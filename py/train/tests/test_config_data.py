@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from obtrain.acquisition import load_acquisition_config
 from obtrain.cli import main as cli_main
 from obtrain.config import ConfigError, FitConfig, load_fit_config
 from obtrain.data import DatasetError, load_dataset
@@ -16,10 +18,30 @@ from obtrain.data import DatasetError, load_dataset
 REPO = Path(__file__).resolve().parents[3]
 
 
-@pytest.mark.parametrize("path", sorted((REPO / "configs" / "train").rglob("*.toml")), ids=lambda p: p.name)
+TRAIN_CONFIGS = sorted((REPO / "configs" / "train").rglob("*.toml"))
+ACQUISITION = REPO / "configs" / "train" / "acquisition.toml"
+#: configs/train files of another command than ``obtrain fit``, with that command's loader.
+NON_FIT_CONFIGS: dict[Path, Callable[[Path], object]] = {ACQUISITION: load_acquisition_config}
+
+
+@pytest.mark.parametrize("path", [p for p in TRAIN_CONFIGS if p not in NON_FIT_CONFIGS], ids=lambda p: p.name)
 def test_every_shipped_config_loads(path: Path) -> None:
     cfg = load_fit_config(path)
     assert isinstance(cfg, FitConfig)
+
+
+def test_every_shipped_non_fit_config_loads_with_its_own_loader() -> None:
+    # Every non-fit config is listed and exists (nothing in configs/train escapes both tests)
+    # and is refused by the fit loader, so it cannot be passed to `obtrain fit` by mistake.
+    assert set(NON_FIT_CONFIGS) <= set(TRAIN_CONFIGS)
+    for path, loader in NON_FIT_CONFIGS.items():
+        assert loader(path) is not None
+        with pytest.raises(ConfigError, match=rf"{path.name}: unknown table"):
+            load_fit_config(path)
+    cfg = load_acquisition_config(ACQUISITION)
+    assert cfg.hidden == (128, 128) and (cfg.epochs, cfg.batch_size, cfg.seed) == (300, 256, 0)
+    assert (cfg.lr, cfg.weight_decay) == (1e-3, 1e-4)
+    assert (cfg.target_samples, cfg.target_seed, cfg.first_view, cfg.fold) == (32, 0, 0, "train")
 
 
 def test_paper_config_is_the_paper() -> None:
