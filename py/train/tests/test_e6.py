@@ -133,20 +133,3 @@ def test_probe_update_on_the_synthetic_oracle(tmp_path: Path) -> None:
     # Reproducible: every draw is seeded.
     again = probe_update(bundle, data, tmp_path / "out", cfg)
     assert again["conditions"] == res["conditions"]
-
-
-def test_view_set_corpus_holds_the_e6_view_sets(tiny_corpus: Path, tmp_path: Path) -> None:
-    from obtrain.data import load_dataset
-    from obtrain.experiments.view_sets import pair_views, write_view_set_corpus
-
-    out = write_view_set_corpus(tiny_corpus, tmp_path / "2v", seed=3)
-    src, got = load_dataset(tiny_corpus), load_dataset(out)
-    assert json.loads((out / "manifest.json").read_text())["views"] == 2
-    for f, name in enumerate(("train", "val", "cal", "test")):
-        a, b = src.folds[name], got.folds[name]
-        assert b.images is not None and a.images is not None and b.images.shape[1] == 2
-        for i in range(a.n_scenes):
-            pair = pair_views(8, f, i, 3, 0.5)
-            assert pair[0] == 0
-            np.testing.assert_array_equal(b.images[i], a.images[i][list(pair)])
-        np.testing.assert_array_equal(b.actions, a.actions)

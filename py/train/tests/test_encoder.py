@@ -9,7 +9,14 @@ import pytest
 import torch
 
 from obtrain.config import ModelConfig
-from obtrain.encoder import Encoder, InitWeightsError, build_encoder, export_encoder, load_encoder
+from obtrain.encoder import (
+    Encoder,
+    InitWeightsError,
+    build_encoder,
+    export_encoder,
+    load_encoder,
+    view_set_mask,
+)
 
 
 def _mlp_encoder(seed: int = 0) -> Encoder:
@@ -103,3 +110,58 @@ def test_small_cnn_export_round_trip(tmp_path: Path) -> None:
     x = torch.rand(2, 3, 4, 24, 24)
     for a, b in zip(enc(x), back(x), strict=True):
         torch.testing.assert_close(a, b)
+
+
+def test_masked_mean_is_the_mean_over_the_subset() -> None:
+    # One batch holds view sets of different sizes; each scene's latent must be
+    # the encoding of its subset alone (the masked mean over per-view features).
+    for enc, views in (
+        (_mlp_encoder(), torch.randn(4, 5, 8, generator=torch.Generator().manual_seed(3))),
+        (
+            build_encoder(ModelConfig(encoder="small_cnn", latent_dim=8, features=32), (4, 24, 24)),
+            torch.rand(4, 5, 4, 24, 24, generator=torch.Generator().manual_seed(4)),
+        ),
+    ):
+        subsets = [[0], [1, 3], [0, 2, 4], [0, 1, 2, 3, 4]]
+        mask = torch.zeros(4, 5, dtype=torch.bool)
+        for i, s in enumerate(subsets):
+            mask[i, s] = True
+        mu, lv = enc(views, mask)
+        for i, s in enumerate(subsets):
+            mu_i, lv_i = enc(views[i : i + 1, s])
+            torch.testing.assert_close(mu[i], mu_i[0], rtol=0, atol=1e-6)
+            torch.testing.assert_close(lv[i], lv_i[0], rtol=0, atol=1e-6)
+        # the full mask is the plain mean; a masked-out view has no effect at all
+        torch.testing.assert_close(enc(views, torch.ones(4, 5, dtype=torch.bool))[0], enc(views)[0])
+        other = views.clone()
+        other[~mask] = 7.0
+        torch.testing.assert_close(enc(other, mask)[0], mu, rtol=0, atol=0)
+        assert float((enc(other)[0] - enc(views)[0]).abs().max()) > 1e-3
+
+
+def test_masked_fusion_of_a_view_with_itself_does_not_shrink_spread() -> None:
+    # fusion_inside_encoder under the mask: the same view twice (both fused, or
+    # the duplicate masked out by view_set_mask) keeps logvar exactly.
+    enc = _mlp_encoder()
+    view = torch.randn(5, 1, 8, generator=torch.Generator().manual_seed(5))
+    mu1, lv1 = enc(view)
+    two = torch.cat([view, view], dim=1)
+    for mask in (torch.ones(5, 2, dtype=torch.bool), view_set_mask([[0, 0]] * 5)):
+        mu2, lv2 = enc(two, mask)
+        torch.testing.assert_close(lv2, lv1, rtol=0, atol=1e-6)
+        torch.testing.assert_close(mu2, mu1, rtol=0, atol=1e-6)
+        assert float((lv2 - (lv1 - math.log(2.0))).abs().min()) > 0.69
+
+
+def test_view_set_mask_fuses_each_camera_once() -> None:
+    mask = view_set_mask([[0, 0], [0, 3]])
+    assert mask.tolist() == [[True, False], [True, True]]
+    assert view_set_mask([[2, 5, 2, 5, 1]]).tolist() == [[True, True, False, False, True]]
+    with pytest.raises(ValueError, match="non-empty lists of one length"):
+        view_set_mask([[0], [0, 1]])
+    enc = _mlp_encoder()
+    views = torch.randn(1, 2, 8)
+    with pytest.raises(ValueError, match="at least one view"):
+        enc(views, torch.zeros(1, 2, dtype=torch.bool))
+    with pytest.raises(ValueError, match="view mask must be bool"):
+        enc(views, torch.ones(1, 3, dtype=torch.bool))

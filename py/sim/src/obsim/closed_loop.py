@@ -213,17 +213,19 @@ class ClosedLoop:
         self.gen.close()
 
     def encode(
-        self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32]
+        self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32], cams: list[int]
     ) -> tuple[list[float], list[float]]:
-        """(mu, logvar) of q(z | view set): rgb (V, H, W, 3) u8, depth (V, H, W) metres."""
-        from obtrain.encoder import POINT_LOGVAR
+        """(mu, logvar) of q(z | view set): rgb (V, H, W, 3) u8, depth (V, H, W) metres, rendered
+        from the ring cameras ``cams``; a camera listed twice is fused once
+        (``obtrain.encoder.view_set_mask``, the same rule as E6's look-ahead)."""
+        from obtrain.encoder import POINT_LOGVAR, view_set_mask
 
         torch = self._torch
         x = torch.from_numpy(np.ascontiguousarray(rgb)).float().div_(255.0).permute(0, 3, 1, 2)
         d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[:, None]
         obs = torch.cat([x, d], dim=1)[None]
         with torch.no_grad():
-            mu, logvar = self.encoder(obs)
+            mu, logvar = self.encoder(obs, view_set_mask([cams]))
         if self.encoder.point_estimate:
             logvar = torch.full_like(logvar, POINT_LOGVAR)
         return [float(a) for a in mu[0].tolist()], [float(b) for b in logvar[0].tolist()]
@@ -283,7 +285,7 @@ class ClosedLoop:
         rgb, depth = sm.render_views(rec.views)
         flags = 0
         while True:
-            mu, logvar = self.encode(rgb, depth)
+            mu, logvar = self.encode(rgb, depth, rec.views)
             d = self._decide(rec, mu, logvar, cand, flags)
             if int(d.verdict) != VERDICT_SENSE:
                 break

@@ -79,6 +79,9 @@ def config_hash(config: object) -> str:
 ENCODER_KINDS = ("resnet18", "small_cnn", "mlp", "state_mlp")
 ESTIMATORS = ("marg", "post")
 AUTOCAST = ("bf16", "none")
+#: ``[train] view_subsets``: "fixed" fuses the model's view set (``[model] views``) in every step;
+#: "random" fuses a seeded random non-empty subset of it per training scene (docs/training.md).
+VIEW_SUBSETS = ("fixed", "random")
 
 
 class ConfigError(ValueError):
@@ -128,6 +131,11 @@ class TrainConfig:
     ``warmup_epochs`` is the deterministic warmup (z = mu, no sampling, for
     epochs e <= warmup_epochs). ``deterministic`` is the point-estimate system
     of E7 (z = mu always, no KL); ``constant_z`` replaces z by zeros (E8 (ii)).
+    ``view_subsets``: ``fixed`` (every training step fuses the model's view set,
+    the first ``[model] views`` or all) or ``random`` (each training scene fuses
+    a random non-empty subset of that set, drawn per (seed, epoch, scene); see
+    :func:`obtrain.fit.random_view_mask`). Validation, calibration, scoring and
+    the experiments always use the fixed set.
     """
 
     epochs: int = 60
@@ -150,9 +158,12 @@ class TrainConfig:
     exclude_objects: tuple[int, ...] = ()
     max_train_scenes: int = 0
     val_samples_seed: int = 12345
+    view_subsets: str = "fixed"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "exclude_objects", tuple(int(o) for o in self.exclude_objects))
+        if self.view_subsets not in VIEW_SUBSETS:
+            raise ValueError(f"view_subsets must be one of {VIEW_SUBSETS}, got {self.view_subsets!r}")
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         if self.autocast not in AUTOCAST:

@@ -201,21 +201,59 @@ class Encoder(nn.Module):
         out: torch.Tensor = self.backbone(x)
         return out
 
-    def fused_features(self, obs: torch.Tensor) -> torch.Tensor:
-        """Mean over per-view features: (B, V, *input_shape) -> (B, features)."""
+    def fused_features(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Mean over per-view features: (B, V, *input_shape) -> (B, features).
+
+        ``mask`` (B, V) bool, optional: scene i fuses only the views with
+        ``mask[i, v]`` (a masked mean, so one batch can hold view sets of
+        different sizes); every row must hold at least one view. Only the
+        selected views pass the backbone, so an unselected view has no effect
+        at all (also not on batch statistics). Without a mask all V views are
+        fused (the plain mean).
+        """
         if tuple(obs.shape[2:]) != self.input_shape:
             raise ValueError(
                 f"observation views have shape {tuple(obs.shape[2:])}, the encoder expects {self.input_shape}"
             )
         b, v = obs.shape[:2]
-        f = self.per_view(obs.reshape(b * v, *self.input_shape))
-        return f.reshape(b, v, -1).mean(dim=1)
+        flat = obs.reshape(b * v, *self.input_shape)
+        if mask is None:
+            return self.per_view(flat).reshape(b, v, -1).mean(dim=1)
+        if tuple(mask.shape) != (b, v) or mask.dtype != torch.bool:
+            raise ValueError(f"view mask must be bool ({b}, {v}), got {mask.dtype} {tuple(mask.shape)}")
+        counts = mask.sum(dim=1)
+        if bool((counts == 0).any()):
+            raise ValueError("every view set must hold at least one view (a mask row is all False)")
+        keep = mask.reshape(-1).to(obs.device)
+        f_sel = self.per_view(flat[keep])
+        f = f_sel.new_zeros(b * v, f_sel.shape[-1]).index_copy(0, torch.nonzero(keep).reshape(-1), f_sel)
+        return f.reshape(b, v, -1).sum(dim=1) / counts.to(f.device, f.dtype)[:, None]
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mu, logvar), each (B, d), of q(z | a view set)."""
-        out = self.to_gaussian(self.fused_features(obs))
+    def forward(
+        self, obs: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mu, logvar), each (B, d), of q(z | a view set); ``mask`` as in :meth:`fused_features`."""
+        out = self.to_gaussian(self.fused_features(obs, mask))
         mu, logvar = out.chunk(2, dim=-1)
         return mu, torch.clamp(logvar, LOGVAR_MIN, LOGVAR_MAX)
+
+
+def view_set_mask(view_ids: list[list[int]]) -> torch.Tensor:
+    """The fusion mask of view sets given as lists of camera ids: (B, L) bool, True at the first
+    occurrence of each id in its list.
+
+    A view set is a set: a camera listed twice is fused once, so adding a view
+    already seen leaves the latent unchanged. The closed loop
+    (``obsim.closed_loop``, the views rendered so far plus the sensed ones) and
+    E6's look-ahead ``o_0 ∪ o_b`` (:func:`obtrain.sensing.encode_lookahead`)
+    both pass their stacked views with this mask to :meth:`Encoder.forward`,
+    the masked mean that training with ``[train] view_subsets = "random"``
+    uses. Every list must have the same length L >= 1.
+    """
+    if not view_ids or not view_ids[0] or any(len(ids) != len(view_ids[0]) for ids in view_ids):
+        raise ValueError(f"view sets must be non-empty lists of one length, got {view_ids}")
+    rows = [[ids.index(c) == j for j, c in enumerate(ids)] for ids in view_ids]
+    return torch.tensor(rows, dtype=torch.bool)
 
 
 def build_encoder(
@@ -229,7 +267,9 @@ def build_encoder(
     return enc
 
 
-def encoder_spec(enc: Encoder, config_hash: str, point_estimate: bool = False) -> dict[str, Any]:
+def encoder_spec(
+    enc: Encoder, config_hash: str, point_estimate: bool = False, view_subsets: str = "fixed"
+) -> dict[str, Any]:
     c = enc.config
     tensors = {n: list(t.shape) for n, t in enc.state_dict().items()}
     return {
@@ -241,6 +281,7 @@ def encoder_spec(enc: Encoder, config_hash: str, point_estimate: bool = False) -
         "view_shape": list(enc.input_shape),
         "views": c.views,
         "fusion": "mean-of-view-features",
+        "training_view_subsets": view_subsets,
         "input": "rgb in [0,1] and depth in metres, channels (r,g,b,depth)"
         if c.encoder in ("resnet18", "small_cnn")
         else ("state 14-vector (Eq. state)" if c.encoder == "state_mlp" else "vector observation"),
@@ -254,13 +295,15 @@ def encoder_spec(enc: Encoder, config_hash: str, point_estimate: bool = False) -
     }
 
 
-def export_encoder(enc: Encoder, out_dir: Path, config_hash: str, point_estimate: bool = False) -> None:
+def export_encoder(
+    enc: Encoder, out_dir: Path, config_hash: str, point_estimate: bool = False, view_subsets: str = "fixed"
+) -> None:
     """Writes ``encoder.safetensors`` (f32, state-dict names) and ``encoder.json``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     tensors = {n: t.detach().to(torch.float32).cpu().contiguous() for n, t in enc.state_dict().items()}
     save_file(tensors, str(out_dir / "encoder.safetensors"))
     (out_dir / "encoder.json").write_text(
-        json.dumps(encoder_spec(enc, config_hash, point_estimate), indent=2) + "\n"
+        json.dumps(encoder_spec(enc, config_hash, point_estimate, view_subsets), indent=2) + "\n"
     )
 
 

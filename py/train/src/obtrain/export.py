@@ -174,7 +174,11 @@ def export_bundle(run: Path, out_dir: Path) -> Path:
     chash = str(ckpt["config_hash"])
     write_head_files(model.head, out_dir, chash)
     export_encoder(
-        model.encoder, out_dir, chash, point_estimate=config.train.deterministic or config.train.constant_z
+        model.encoder,
+        out_dir,
+        chash,
+        point_estimate=config.train.deterministic or config.train.constant_z,
+        view_subsets=config.train.view_subsets,
     )
     write_manifest(out_dir, str(ckpt.get("dataset_manifest_hash")))
     return out_dir

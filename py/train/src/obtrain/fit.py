@@ -8,7 +8,10 @@ atomically, so a diverging epoch never replaces it).
 Randomness: every draw derives from ``train.seed`` through
 ``torch.Generator().manual_seed(hash(seed, purpose, epoch, step))``: the
 shuffling of epoch e, the encoder noise eps of each step, and the validation
-noise (``train.val_samples_seed``). Model initialisation uses
+noise (``train.val_samples_seed``); with ``[train] view_subsets = "random"``
+also the fused view subset of every training scene, per (seed, epoch, scene
+index) (:func:`random_view_mask`), so it does not depend on the batch, the
+rank or the thread count. Model initialisation uses
 ``torch.manual_seed(seed)``. A resumed run therefore continues exactly as an
 uninterrupted one, and a data-parallel run draws the same global batch and the
 same eps as one process (each rank takes its slice).
@@ -70,7 +73,27 @@ def _seed_for(*parts: int) -> int:
     return h & 0x7FFFFFFFFFFFFFFF
 
 
-PURPOSE_SHUFFLE, PURPOSE_EPS, PURPOSE_VAL = 1, 2, 3
+PURPOSE_SHUFFLE, PURPOSE_EPS, PURPOSE_VAL, PURPOSE_VIEWS = 1, 2, 3, 4
+
+
+def random_view_mask(seed: int, epoch: int, scenes: npt.NDArray[np.int64], n_views: int) -> torch.Tensor:
+    """The fused view subsets of ``[train] view_subsets = "random"``: (len(scenes), n_views) bool.
+
+    Scene ``j`` (its row in the training fold, after ``exclude_objects`` and
+    ``max_train_scenes``) in epoch ``e`` draws from
+    ``torch.Generator().manual_seed(_seed_for(seed, PURPOSE_VIEWS, e, j))``:
+    first the subset size ``k = torch.randint(1, n_views + 1)`` (uniform in
+    1..V, so single views and pairs are as frequent as the full set), then
+    ``torch.randperm(n_views)``, whose first ``k`` entries are the fused views.
+    """
+    if n_views < 1:
+        raise ValueError(f"n_views must be >= 1, got {n_views}")
+    mask = torch.zeros(len(scenes), n_views, dtype=torch.bool)
+    for row, j in enumerate(scenes.tolist()):
+        gen = torch.Generator().manual_seed(_seed_for(seed, PURPOSE_VIEWS, epoch, int(j)))
+        k = int(torch.randint(1, n_views + 1, (1,), generator=gen))
+        mask[row, torch.randperm(n_views, generator=gen)[:k]] = True
+    return mask
 
 
 class OutcomeModel(nn.Module):
@@ -82,8 +105,10 @@ class OutcomeModel(nn.Module):
         self.head = head
         self.constant_z = constant_z
 
-    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mu, logvar = self.encoder(obs)
+    def encode(
+        self, obs: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, logvar = self.encoder(obs, mask)
         if self.constant_z:
             # E8 (ii): the representation is replaced by a constant; the
             # encoder output is multiplied by zero to keep the graph connected.
@@ -91,10 +116,15 @@ class OutcomeModel(nn.Module):
         return mu, logvar
 
     def forward(
-        self, obs: torch.Tensor, actions: torch.Tensor, eps: torch.Tensor | None
+        self,
+        obs: torch.Tensor,
+        actions: torch.Tensor,
+        eps: torch.Tensor | None,
+        mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(head outputs (B, K, N_a, 6), mu, logvar); ``eps=None`` means z = mu."""
-        mu, logvar = self.encode(obs)
+        """(head outputs (B, K, N_a, 6), mu, logvar); ``eps=None`` means z = mu; ``mask``
+        (B, V) bool: the fused views of each scene (None: all)."""
+        mu, logvar = self.encode(obs, mask)
         if eps is None:
             z = mu[:, None, :]
         else:
@@ -389,6 +419,9 @@ def fit(
                 bounds = np.linspace(0, len(gidx), world + 1).astype(int)
                 idx = gidx[bounds[rank] : bounds[rank + 1]]
                 b = make_batch(train, idx, config.model.views, state_input, device)
+                mask = None
+                if tc.view_subsets == "random" and not state_input:
+                    mask = random_view_mask(tc.seed, epoch, idx, int(b.obs.shape[1])).to(device)
                 eps = None
                 if not (point or warm):
                     eps_gen = torch.Generator().manual_seed(_seed_for(tc.seed, PURPOSE_EPS, epoch, step))
@@ -404,7 +437,7 @@ def fit(
                     continue
                 w = w_local / totals[0].float()
                 with _autocast(config, device):
-                    out_t, mu, logvar = net(b.obs, b.actions, eps)
+                    out_t, mu, logvar = net(b.obs, b.actions, eps, mask)
                 terms = outcome_loss(
                     out_t,
                     b.success,

@@ -31,7 +31,7 @@ import torch
 
 import outcome_bottleneck as ob
 from obtrain.data import Fold
-from obtrain.encoder import POINT_LOGVAR, Encoder
+from obtrain.encoder import POINT_LOGVAR, Encoder, view_set_mask
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -78,9 +78,10 @@ class Lookahead:
 def encode_lookahead(encoder: Encoder, views: torch.Tensor, first: int = 0) -> Lookahead:
     """Look-ahead latents of a batch of scenes: ``views`` (B, V, *view_shape), raw encoder input.
 
-    The view set ``{first, b}`` is passed to the encoder as a 2-view set (the
-    encoder fuses inside); for ``b == first`` it is the first view twice, whose
-    mean of features equals the single view's, so ``o_0 ∪ o_0 = o_0`` exactly.
+    The view set ``{first, b}`` is passed to the encoder as the stacked views
+    ``(first, b)`` with :func:`obtrain.encoder.view_set_mask` (the encoder
+    fuses inside, a masked mean over distinct views, as in the closed loop);
+    for ``b == first`` only the first view is fused, so ``o_0 ∪ o_0 = o_0``.
     """
     if views.dim() < 3:
         raise ValueError(f"views must be (B, V, *view_shape), got shape {tuple(views.shape)}")
@@ -89,7 +90,8 @@ def encode_lookahead(encoder: Encoder, views: torch.Tensor, first: int = 0) -> L
         raise ValueError(f"first view {first} is not one of the {v} views")
     mu0, lv0 = encoder(views[:, first : first + 1])
     pairs = torch.stack([views[:, first : first + 1].expand_as(views), views], dim=2)  # (B, V, 2, ...)
-    mu, lv = encoder(pairs.reshape(b * v, 2, *views.shape[2:]))
+    mask = view_set_mask([[first, j] for _ in range(b) for j in range(v)])
+    mu, lv = encoder(pairs.reshape(b * v, 2, *views.shape[2:]), mask)
     if encoder.point_estimate:
         lv0, lv = torch.full_like(lv0, POINT_LOGVAR), torch.full_like(lv, POINT_LOGVAR)
     d = int(mu0.shape[-1])

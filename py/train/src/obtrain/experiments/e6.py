@@ -5,7 +5,9 @@ true state) with a trained bundle:
 
 - first view = ring camera ``first_view`` (0); ``U_1 = U(o_0)`` per scene; the
   look-ahead ``o_0 ∪ o_b`` for every b is re-encoded by the bundle's encoder
-  (:func:`obtrain.sensing.lookahead_fold`); U and IG_true through the Rust head
+  (:func:`obtrain.sensing.lookahead_fold`: the stacked views with
+  :func:`obtrain.encoder.view_set_mask`, the masked mean over distinct views
+  that the closed loop uses too); U and IG_true through the Rust head
   with K = ``e6_k`` (32, the node's K) latent samples;
 - two Monte-Carlo draws per scene i (evaluation seed ``latent_seed``): the
   selection draw on ChaCha stream 2 i and the independent scoring draw on
@@ -28,6 +30,12 @@ true state) with a trained bundle:
   primary draw above), the reductions and the per-scene IG inflation averaged
   over the replicates, with their spread (sd over replicates).
 
+The encoder should be trained with ``[train] view_subsets = "random"``
+(docs/training.md): only then are the 1- and 2-view sets E6 encodes inside
+its training distribution. The results record the bundle's training rule
+(``encoder.json`` ``training_view_subsets``; "fixed" for bundles written
+before the option existed) under ``encoder_training_view_subsets``.
+
 When the bundle lacks the acquisition files, E6 trains them
 (:func:`obtrain.acquisition.train_and_export`, config ``acquisition_config`` or
 the defaults) on the corpus's training fold into a copy of the bundle under
@@ -39,6 +47,7 @@ the defaults) on the corpus's training fold into a copy of the bundle under
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -86,6 +95,12 @@ def acquisition_bundle(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> 
     else:
         report = {"config": acq_cfg.to_dict(), "reused": str(copy)}
     return copy, {"trained_by_e6": True, "bundle": str(copy), **report}
+
+
+def training_view_subsets(bundle: Path) -> str:
+    """The ``[train] view_subsets`` rule the bundle's encoder was trained with (``encoder.json``)."""
+    spec = json.loads((bundle / "encoder.json").read_text())
+    return str(spec.get("training_view_subsets", "fixed"))
 
 
 def random_views(n_scenes: int, n_views: int, first: int, seed: int) -> IntArray:
@@ -298,6 +313,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         "bundle": str(bundle),
         "config": cfg.to_dict(),
         "acquisition": acq_info,
+        "encoder_training_view_subsets": training_view_subsets(bundle),
         "active_perception": res,
         "probe_update": probe,
         "probe_unavailable": None if probe is not None else "no synthetic_data/synthetic_run given",
