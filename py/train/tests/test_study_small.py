@@ -240,7 +240,8 @@ def test_baselines_and_intervals(results: dict[str, dict[str, Any]]) -> None:
 
 @pytest.mark.slow
 def test_results_doc_has_every_table(study_dir: Path) -> None:
-    doc = (REPO / load_study_config(SMALL).results_doc).read_text()
+    assert str(load_study_config(SMALL).results_doc) == "{out}/results.md"
+    doc = (study_dir / "results.md").read_text()
     for heading in (
         "Table proxy",
         "Fig. geosplit",

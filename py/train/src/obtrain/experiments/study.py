@@ -6,7 +6,8 @@ overrides: the main model per seed, the variants, the beta sweep, the
 leave-one-object-out models), then ``obtrain eval`` over the experiments, into
 ``OUT/<corpus>/{corpus,runs,results}``. The synthetic oracle (``[synthetic]``)
 is generated and trained once under ``OUT/synthetic``. Finally
-``results_doc`` is written from the JSON (:mod:`obtrain.experiments.report`).
+``results_doc`` is written from the JSON (:mod:`obtrain.experiments.report`;
+``{out}`` in it stands for the study folder).
 
 Fits are separate ``obtrain fit`` processes, ``parallel_fits`` at a time with
 ``threads`` torch threads each; a finished fit leaves ``done.json`` in its run
@@ -257,6 +258,8 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
     t0 = time.time()
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
+    fits_run: dict[str, int] = {}
+    fits_reused: dict[str, int] = {}
     syn = prepare_synthetic(cfg, out)
     timings["synthetic"] = time.time() - t0
     experiments = parse_experiments(",".join(only or cfg.experiments))
@@ -272,6 +275,7 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
             for name, overrides in fit_plan(cfg).items()
         }
         jobs = {name: argv for name, argv in argvs.items() if not _done(runs / name, argv)}
+        fits_run[spec.name], fits_reused[spec.name] = len(jobs), len(argvs) - len(jobs)
         _log(f"{spec.name}: {len(jobs)} fits, {cfg.parallel_fits} at a time")
         run_fits(jobs, cfg.parallel_fits)
         timings[f"{spec.name}/fit"] = time.time() - t1
@@ -296,12 +300,15 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
         "parallel_fits": cfg.parallel_fits,
         "cpu_count": os.cpu_count(),
         "timings_s": timings,
+        "fits_run": fits_run,
+        "fits_reused": fits_reused,
         "corpora": [spec.name for spec in cfg.corpora],
         "experiments": experiments,
     }
     (out / "study.json").write_text(json.dumps(meta, indent=2) + "\n")
     from obtrain.experiments.report import write_results_doc
 
-    write_results_doc(out, cfg.results_doc, meta)
-    _log(f"done in {timings['total']:.0f} s; {cfg.results_doc}")
+    doc = Path(str(cfg.results_doc).replace("{out}", str(out)))
+    write_results_doc(out, doc, meta)
+    _log(f"done in {timings['total']:.0f} s; {doc}")
     return all_results
