@@ -51,6 +51,8 @@ def test_e6_on_a_tiny_mujoco_corpus(tiny_corpus: Path, tmp_path: Path) -> None:
     res = e6.run(bundle, tiny_corpus, out, {"bootstrap": 50, "e6_k": 16})
     assert json.loads((out / "E6.json").read_text()) == res
     assert res["experiment"] == "E6" and res["acquisition"] == {"trained_by_e6": False}
+    # the fixture bundle predates [train] view_subsets: its encoder was trained on the fixed set
+    assert res["encoder_training_view_subsets"] == "fixed"
     assert res["figures"] == ["e6_reductions.png"] and (out / "e6_reductions.png").is_file()
     assert res["probe_update"] is None and res["probe_unavailable"]
     ap = res["active_perception"]
