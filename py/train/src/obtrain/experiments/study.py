@@ -18,6 +18,7 @@ synthetic ``seed``, each fit's ``train.seed`` (the main model's seeds from
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import subprocess
@@ -257,6 +258,11 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
     cfg = load_study_config(config)
     t0 = time.time()
     out.mkdir(parents=True, exist_ok=True)
+    lock = (out / ".study.lock").open("w")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError as exc:
+        raise ExperimentInputError(f"{out}: another `obtrain study` is running on this folder") from exc
     timings: dict[str, float] = {}
     fits_run: dict[str, int] = {}
     fits_reused: dict[str, int] = {}
