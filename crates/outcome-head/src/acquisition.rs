@@ -119,18 +119,7 @@ impl AcquisitionSpec {
 /// Parses and validates `acquisition.json` bytes; the schema version is
 /// checked before any other field.
 pub fn parse_acquisition_spec(file: &Path, bytes: &[u8]) -> Result<AcquisitionSpec> {
-    let json = |e: serde_json::Error| Error::Json { file: file.to_path_buf(), message: e.to_string() };
-    let value: serde_json::Value = serde_json::from_slice(bytes).map_err(json)?;
-    let version =
-        value.get("schema_version").and_then(serde_json::Value::as_u64).ok_or_else(|| Error::InvalidField {
-            file: file.to_path_buf(),
-            field: "schema_version".into(),
-            message: "missing or not a non-negative integer".into(),
-        })?;
-    if version != ACQ_SCHEMA_VERSION {
-        return Err(Error::SchemaVersion { file: file.to_path_buf(), found: version, supported: ACQ_SCHEMA_VERSION });
-    }
-    let spec: AcquisitionSpec = serde_json::from_value(value).map_err(json)?;
+    let spec: AcquisitionSpec = crate::bundle::parse_versioned_json(file, bytes, ACQ_SCHEMA_VERSION)?;
     spec.validate(file)?;
     Ok(spec)
 }

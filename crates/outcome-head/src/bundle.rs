@@ -205,6 +205,19 @@ impl HeadBundle {
 /// Parses and validates `head.json` bytes; the schema version is checked
 /// before any other field so that a future layout gets the right error.
 pub fn parse_spec(file: &Path, bytes: &[u8]) -> Result<HeadSpec> {
+    let spec: HeadSpec = parse_versioned_json(file, bytes, SCHEMA_VERSION)?;
+    spec.validate(file)?;
+    Ok(spec)
+}
+
+/// Deserialises a JSON file whose `schema_version` must equal `supported`;
+/// the version is read and checked before any other field, so a file of a
+/// future layout gets [`Error::SchemaVersion`] rather than a field error.
+pub(crate) fn parse_versioned_json<T: serde::de::DeserializeOwned>(
+    file: &Path,
+    bytes: &[u8],
+    supported: u64,
+) -> Result<T> {
     let json = |e: serde_json::Error| Error::Json { file: file.to_path_buf(), message: e.to_string() };
     let value: serde_json::Value = serde_json::from_slice(bytes).map_err(json)?;
     let version =
@@ -213,12 +226,10 @@ pub fn parse_spec(file: &Path, bytes: &[u8]) -> Result<HeadSpec> {
             field: "schema_version".into(),
             message: "missing or not a non-negative integer".into(),
         })?;
-    if version != SCHEMA_VERSION {
-        return Err(Error::SchemaVersion { file: file.to_path_buf(), found: version, supported: SCHEMA_VERSION });
+    if version != supported {
+        return Err(Error::SchemaVersion { file: file.to_path_buf(), found: version, supported });
     }
-    let spec: HeadSpec = serde_json::from_value(value).map_err(json)?;
-    spec.validate(file)?;
-    Ok(spec)
+    serde_json::from_value(value).map_err(json)
 }
 
 /// Parses safetensors bytes holding exactly the tensors `expected` (name,
