@@ -26,7 +26,6 @@ training-side reference the bindings are checked against.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 import time
@@ -42,7 +41,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 import outcome_bottleneck as ob
-from obtrain.config import ConfigError, _coerce, config_hash
+from obtrain.config import ConfigError, config_hash, table_to_dataclass
 from obtrain.data import load_dataset
 from obtrain.encoder import load_encoder
 from obtrain.export import MANIFEST, write_manifest
@@ -102,20 +101,7 @@ def load_acquisition_config(path: Path | None) -> AcquisitionConfig:
     for section in data:
         if section != "acquisition":
             raise ConfigError(f"{path}: unknown table [{section}] (known: acquisition)")
-    table = data.get("acquisition", {})
-    defaults = AcquisitionConfig()
-    known = {f.name for f in dataclasses.fields(AcquisitionConfig)}
-    kwargs: dict[str, Any] = {}
-    for key, value in table.items():
-        if key not in known:
-            raise ConfigError(
-                f"{path}: unknown key {key!r} in [acquisition] (known: {', '.join(sorted(known))})"
-            )
-        kwargs[key] = _coerce("acquisition", key, value, getattr(defaults, key), str(path))
-    try:
-        return AcquisitionConfig(**kwargs)
-    except ValueError as exc:
-        raise ConfigError(f"{path}: [acquisition] {exc}") from exc
+    return table_to_dataclass(AcquisitionConfig, "acquisition", data.get("acquisition", {}), str(path))
 
 
 class AcquisitionNet(nn.Module):

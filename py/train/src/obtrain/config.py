@@ -7,8 +7,11 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any, TypeVar
 
 import tomllib
+
+_T = TypeVar("_T")
 
 #: Head outputs per (z, a) pair, in storage order (DESIGN §3, Eq. headfactor).
 OUTPUT_NAMES: tuple[str, ...] = (
@@ -242,20 +245,25 @@ def fit_config_from_dict(data: dict[str, object], where: str = "<config>") -> Fi
         table = data.get(section, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{where}: [{section}] must be a table")
-        defaults = cls()
-        known = {f.name for f in dataclasses.fields(cls)}
-        kwargs: dict[str, object] = {}
-        for key, value in table.items():
-            if key not in known:
-                raise ConfigError(
-                    f"{where}: unknown key {key!r} in [{section}] (known: {', '.join(sorted(known))})"
-                )
-            kwargs[key] = _coerce(section, key, value, getattr(defaults, key), where)
-        try:
-            parts[section] = cls(**kwargs)
-        except ValueError as exc:
-            raise ConfigError(f"{where}: [{section}] {exc}") from exc
+        parts[section] = table_to_dataclass(cls, section, table, where)
     return FitConfig(**parts)  # type: ignore[arg-type]
+
+
+def table_to_dataclass(cls: type[_T], section: str, table: dict[str, Any], where: str) -> _T:
+    """``cls(**table)`` with unknown keys refused and each value coerced to its default's type."""
+    defaults = cls()
+    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    kwargs: dict[str, object] = {}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(
+                f"{where}: unknown key {key!r} in [{section}] (known: {', '.join(sorted(known))})"
+            )
+        kwargs[key] = _coerce(section, key, value, getattr(defaults, key), where)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise ConfigError(f"{where}: [{section}] {exc}") from exc
 
 
 def parse_override(text: str) -> tuple[str, str, object]:
