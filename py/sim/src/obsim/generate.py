@@ -40,7 +40,7 @@ from obsim.config import FOLD_NAMES, GripperGeometry, SimConfig, load_gripper_ge
 from obsim.objects import ObjectSpec, load_corpus
 from obsim.proposal import action_from_params, focus_modes, sample_nu, support, weights
 from obsim.rollout import GraspExecutor
-from obsim.scene import SceneModel, camera_intrinsics, camera_poses, sample_physics
+from obsim.scene import Physics, SceneModel, camera_intrinsics, camera_poses, sample_physics
 
 SCHEMA_VERSION = 1
 """Version of the shard layout and manifest (docs/dataset.md)."""
@@ -140,6 +140,23 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+@dataclass(frozen=True)
+class SettledScene:
+    """A scene after the drop (:meth:`SceneGenerator.settle`): its object, model and executor, the
+    sampled physics, the settled object ``qpos`` (7) and step count, the 14-D state with the box fit,
+    and the scene's generator positioned after the drop (the candidates are drawn from it next)."""
+
+    object_id: int
+    model: SceneModel
+    executor: GraspExecutor
+    physics: Physics
+    qpos: npt.NDArray[np.float64]
+    steps: int
+    state: npt.NDArray[np.float64]
+    box: dict[str, Any]
+    rng: np.random.Generator
+
+
 class SceneGenerator:
     """Generates scenes of one corpus; caches one compiled :class:`SceneModel` per object."""
 
@@ -166,10 +183,9 @@ class SceneGenerator:
         """The scene's generator: ``default_rng(SeedSequence([seed, fold_index, scene_index]))``."""
         return np.random.default_rng(np.random.SeedSequence([self.cfg.dataset.seed, fold_index, scene_index]))
 
-    def scene(self, fold_index: int, scene_index: int, global_index: int) -> dict[str, npt.NDArray[Any]]:
-        """All arrays of one scene (the per-scene keys of :data:`SCENE_KEYS`, without the leading S axis)."""
-        from outcome_bottleneck import wrench
-
+    def settle(self, fold_index: int, scene_index: int, global_index: int) -> SettledScene:
+        """The first draws of :meth:`scene` (object, physics, drop) and the settled state, without
+        rendering or candidates; the scene's model is left with the scene's physics written in."""
         cfg = self.cfg
         rng = self.scene_rng(fold_index, scene_index)
         n_obj = len(self.specs)
@@ -182,6 +198,16 @@ class SceneGenerator:
         sm.set_physics(phys)
         qpos, steps = sm.drop_and_settle(rng)
         state, box = sm.state(qpos, phys)
+        return SettledScene(object_id, sm, ex, phys, qpos, steps, state, box, rng)
+
+    def scene(self, fold_index: int, scene_index: int, global_index: int) -> dict[str, npt.NDArray[Any]]:
+        """All arrays of one scene (the per-scene keys of :data:`SCENE_KEYS`, without the leading S axis)."""
+        from outcome_bottleneck import wrench
+
+        cfg = self.cfg
+        st = self.settle(fold_index, scene_index, global_index)
+        object_id, sm, ex, qpos, steps = st.object_id, st.model, st.executor, st.qpos, st.steps
+        state, box, rng = st.state, st.box, st.rng
         sm.restore(qpos)
         sm.park_gripper()
         rgb, depth = sm.render_views()
