@@ -11,9 +11,17 @@
 - Corpus (``data``, MuJoCo): per object, the analytic tier's ``J_N`` at the
   settled state of its first test scene, with that scene's candidate actions as
   the probes (``AnalyticProbeMap``): rank and ``dim ker J_N`` (Table ident's first
-  two columns). The simulator's outcome-invariant subspace (perturbing the state
-  and re-running rollouts) is not measured here, so the angle column is null with
-  the reason stated.
+  two columns). The simulator's outcome-invariant subspace is measured with real
+  rollouts (:mod:`obtrain.experiments.e4_sim`): on the first
+  ``ident_sim_scenes_per_object`` test scenes of each object that have an
+  executable candidate, the scene is rebuilt from the corpus seed, the state is
+  moved by +-``ident_sim_step`` along each of the 11 perturbable coordinates
+  (all but the extents), the first ``ident_sim_probes`` executable candidates are
+  rolled out again, and the null space of the central-difference Jacobian of
+  their ``(lift_m, slip_m)`` (relative tolerance ``ident_sim_rel_tol``) is
+  compared by principal angles with the analytic ``ker J_N[:, S]`` of the same
+  probes. The object's angle column is the largest principal angle over its
+  measured scenes.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ from typing import Any
 import numpy as np
 
 import outcome_bottleneck.wrench as wrench
+from obtrain.experiments import e4_sim
 from obtrain.experiments.common import (
     EvalConfig,
     corpus_info,
@@ -113,10 +122,43 @@ def _corpus(data: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _simulator(data: Path, cfg: EvalConfig, corpus: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The measured subspace (:mod:`e4_sim`) per scene; fills each object's ``max_angle_deg``."""
+    ds = dataset(data)
+    if ds.folds["test"].state.shape[1] != 14 or "config" not in ds.manifest:
+        return None
+    sc = e4_sim.SimIdentConfig.from_extra(cfg.extra)
+    got = e4_sim.corpus_measurement(data, ds, sc)
+    rows = got["rows"]
+    for obj in corpus:
+        mine = [r for r in rows if r["object_id"] == obj["id"]]
+        angles = [r["max_angle_deg"] for r in mine if r["max_angle_deg"] is not None]
+        obj["max_angle_deg"] = max(angles) if angles else None
+        obj["sim_scenes"] = len(mine)
+        obj["sim_kernel_dim"] = [r["measured_kernel_dim"] for r in mine]
+        obj["sim_analytic_kernel_dim"] = [r["analytic_kernel_dim"] for r in mine]
+    return {
+        "scenes_per_object": sc.scenes_per_object,
+        "probes": sc.probes,
+        "probe_set": "the scene's first `probes` executable candidates in dataset order",
+        "step": sc.step,
+        "differences": "central, +-step along each coordinate (state units: m, rad, log)",
+        "rel_tol": sc.rel_tol,
+        "analytic_rel_tol": e4_sim.ANALYTIC_REL_TOL,
+        "outcomes": list(e4_sim.OUTCOMES),
+        "coordinates": [e4_sim.STATE_NAMES[j] for j in e4_sim.PERTURBABLE],
+        "not_perturbed": [e4_sim.STATE_NAMES[j] for j in range(14) if j not in e4_sim.PERTURBABLE],
+        "rollouts": int(sum(r["rollouts"] for r in rows)),
+        "seconds": got["seconds"],
+        "rows": rows,
+    }
+
+
 def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[str, Any]:
     cfg = EvalConfig.from_dict(cfg_dict)
     syn = _synthetic(cfg)
     corpus = _corpus(data)
+    sim = _simulator(data, cfg, corpus)
     _figure(out, syn, corpus)
     result = {
         "title": "Finite-probe identifiability: analytic ker J_N against the measured invariant subspace",
@@ -126,8 +168,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         "config": cfg.to_dict(),
         "synthetic": syn,
         "objects": corpus,
-        "simulator_angle_unavailable": "the simulator's outcome-invariant subspace (state perturbations + "
-        "rollouts) is not measured by this implementation",
+        "simulator": sim,
         "figures": ["ident.png"],
     }
     return write_results(out, EXPERIMENT, result)
@@ -135,7 +176,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
 
 def _figure(out: Path, syn: dict[str, Any] | None, corpus: list[dict[str, Any]]) -> None:
     plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
     if syn is not None:
         angles = [r["max_angle_deg"] for r in syn["states"] if r["max_angle_deg"] is not None]
         axes[0].hist(angles, bins=20)
@@ -147,6 +188,12 @@ def _figure(out: Path, syn: dict[str, Any] | None, corpus: list[dict[str, Any]])
     axes[1].bar(np.arange(len(ok)), [r["kernel_dim"] for r in ok])
     axes[1].set_xticks(np.arange(len(ok)), [r["name"] for r in ok], rotation=60, ha="right", fontsize=7)
     axes[1].set_ylabel("dim ker J_N (analytic tier)")
+    ang = [np.nan if r.get("max_angle_deg") is None else r["max_angle_deg"] for r in ok]
+    axes[2].bar(np.arange(len(ok)), ang)
+    axes[2].set_xticks(np.arange(len(ok)), [r["name"] for r in ok], rotation=60, ha="right", fontsize=7)
+    axes[2].set_ylim(0, 90)
+    axes[2].set_ylabel("max angle [deg]")
+    axes[2].set_title("analytic ker J_N vs simulator null space (rollouts)", fontsize=9)
     fig.tight_layout()
     fig.savefig(figure_path(out, "ident"), dpi=120)
     plt.close(fig)
