@@ -308,18 +308,44 @@ def _e4(d: dict[str, Any]) -> list[str]:
             "(paper: mean 0.013, max 0.056 deg, rank and null dimension exact).",
             "",
         ]
-    rows = [
-        [r["name"], str(r.get("rank", "--")), str(r.get("kernel_dim", "--")), "--"]
-        for r in d.get("objects", [])
-    ]
+    sim = d.get("simulator")
+    rows = []
+    for r in d.get("objects", []):
+        dims = "--"
+        if sim is not None and r.get("sim_scenes"):
+            dims = ", ".join(
+                f"{m}/{a}" for m, a in zip(r["sim_kernel_dim"], r["sim_analytic_kernel_dim"], strict=True)
+            )
+        rows.append(
+            [
+                r["name"],
+                str(r.get("rank", "--")),
+                str(r.get("kernel_dim", "--")),
+                dims,
+                _f(r.get("max_angle_deg"), 1),
+            ]
+        )
     if rows:
         lines += [
             "**Table ident** (E4; analytic tier J_N at the first test scene of each object, that scene's "
-            "candidates as probes; the paper's probe set is not in its artifact, and the simulator angle "
-            "is not measured here)",
+            "candidates as probes; the paper's probe set is not in its artifact)",
             "",
         ]
-        lines += _table(["object", "rank J_N", "dim ker J_N", "max angle"], rows)
+        if sim is not None:
+            lines += [
+                f"Simulator columns: {sim['scenes_per_object']} test scene(s) per object, the first "
+                f"{sim['probes']} executable candidates as probes, central differences of "
+                f"({', '.join(sim['outcomes'])}) from MuJoCo rollouts with step {sim['step']:g} along "
+                f"{len(sim['coordinates'])} state coordinates (not perturbed: "
+                f"{', '.join(sim['not_perturbed'])}), null space at relative tolerance {sim['rel_tol']:g}; "
+                "dim ker measured/analytic (same probes, same coordinates) per scene, and the largest "
+                "principal angle between the two (min of the two dimensions many; 0 when the smaller "
+                f"lies in the larger). {sim['rollouts']} rollouts, {sim['seconds']:.0f} s.",
+                "",
+            ]
+        lines += _table(
+            ["object", "rank J_N", "dim ker J_N", "dim ker sim/analytic", "max angle [deg]"], rows
+        )
     return [*lines, "![ident](RES/ident.png)", ""]
 
 
@@ -344,8 +370,8 @@ def _e5(d: dict[str, Any]) -> list[str]:
             ]
         )
     lines = [
-        "**Table frontier** (E5; R and D from the last validation epoch, coverage/abstention on test, "
-        "all-pairs filter at alpha = 0.1)",
+        "**Table frontier** (E5; R and D on the test fold by the training scorer, coverage/abstention "
+        "on test, all-pairs filter at alpha = 0.1)",
         "",
     ]
     lines += _table(
