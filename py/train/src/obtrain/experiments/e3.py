@@ -23,10 +23,20 @@ Table drift), every conformal step through ``outcome_bottleneck.conformal``.
 
 Intervals: scene-clustered bootstrap over test scenes with the calibration held
 fixed (see :mod:`obtrain.experiments.common`).
+
+Calibration size: the crate needs ``n >= ceil(1/alpha - 1)`` calibration scores. Before
+anything is scored, :func:`check_calibration_size` counts the executable pairs of the
+corpus cal fold (all-pairs, at the smallest of ``alphas`` and ``drift_alpha``) and the
+executable one-per-scene choices of the synthetic cal fold (at the smallest
+``synthetic_alphas``) and raises :class:`CalibrationFoldTooSmallError` naming the
+dataset, fold, count and level when one is too small (a toy corpus). The corpus
+one-per-scene and selected-action rows, which use fewer pairs, are reported as
+``unavailable`` with the crate's message instead.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +49,10 @@ from obtrain.data import Fold
 from obtrain.experiments.common import (
     F64,
     EvalConfig,
+    ExperimentInputError,
     IntArray,
     corpus_info,
+    dataset,
     estimate,
     figure_path,
     pyplot,
@@ -49,9 +61,42 @@ from obtrain.experiments.common import (
     scores,
     write_results,
 )
-from obtrain.score import covered_pairs
+from obtrain.score import chosen_pairs, covered_pairs
 
 EXPERIMENT = "E3"
+
+
+class CalibrationFoldTooSmallError(ExperimentInputError):
+    """A calibration fold holds fewer calibration pairs than the crate needs at a level."""
+
+    def __init__(self, data: Path, fold: str, protocol: str, count: int, alpha: float) -> None:
+        self.data, self.fold, self.protocol, self.count, self.alpha = data, fold, protocol, count, alpha
+        self.needed = min_calibration(alpha)
+        super().__init__(
+            f"E3: the {fold!r} fold of {data} holds {count} {protocol} calibration pairs (executable); "
+            f"conformal calibration at alpha = {alpha:g} needs at least ceil(1/alpha - 1) = {self.needed} "
+            f"(generate a larger {fold} fold or drop alpha = {alpha:g} from the [eval] levels)"
+        )
+
+
+def min_calibration(alpha: float) -> int:
+    """The crate's smallest calibration set at level ``alpha``: ``ceil(1/alpha - 1)``."""
+    return max(1, math.ceil(1.0 / alpha - 1.0 - 1e-12))
+
+
+def check_calibration_size(data: Path, cfg: EvalConfig) -> None:
+    """Raises :class:`CalibrationFoldTooSmallError` when a cal fold is too small (module docstring)."""
+    cal = dataset(data).folds["cal"]
+    n = int(cal.executable.sum())
+    alpha = min((*cfg.alphas, cfg.drift_alpha))
+    if n < min_calibration(alpha):
+        raise CalibrationFoldTooSmallError(data, "cal", "all-pairs", n, alpha)
+    if cfg.synthetic_data is not None and cfg.synthetic_run is not None and cfg.synthetic_alphas:
+        syn = dataset(cfg.synthetic_data).folds["cal"]
+        m = int(chosen_pairs(syn, cfg.cal_choice_seed)[0].size)
+        a = min(cfg.synthetic_alphas)
+        if m < min_calibration(a):
+            raise CalibrationFoldTooSmallError(cfg.synthetic_data, "cal", "one-per-scene", m, a)
 
 
 def _one_per_scene_coverage(
@@ -239,6 +284,7 @@ def _drift(s: F64, cal_fold: Fold, s_cal: F64, fold: Fold, cfg: EvalConfig) -> d
 
 def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[str, Any]:
     cfg = EvalConfig.from_dict(cfg_dict)
+    check_calibration_size(data, cfg)
     bundle = resolve_bundle(run_dir, out / "_cache")
     cal_fold, s_cal, _ = scores(bundle, data, "cal", cfg)
     fold, s, v = scores(bundle, data, "test", cfg)
