@@ -2,9 +2,10 @@
 
 A known-answer case of the finite-difference null space (crate ``rank_kernel``), and real
 MuJoCo rollouts on one settled scene of ``configs/sim/tiny.toml`` (train scene 0, the tea
-box; candidates drawn from the scene's generator as ``obsim generate`` does): a probe that misses the object cannot change
-any outcome so every perturbable coordinate lies in its measured null space, and with a
-real grasp added the angles to the analytic kernel lie in [0, 90] degrees.
+box; candidates drawn from the scene's generator as ``obsim generate`` does): a probe that
+misses the object does not respond to the pose or the centre of mass, the centre of mass
+(ignored by MuJoCo for this body, see docs/study.md) lies in the measured null space, and
+with a real grasp added the angles to the analytic kernel lie in [0, 90] degrees.
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ def test_rollout_null_space_on_a_tiny_scene() -> None:
         assert st.object_id == 0
         np.testing.assert_array_equal(st.state, again.state)
         np.testing.assert_array_equal(st.qpos, again.qpos)
-        modes = focus_modes(st.box["center"], st.box["rotation"], st.box["half_extents"], gen.grip.jaw_depth_m)
+        box = st.box
+        modes = focus_modes(box["center"], box["rotation"], box["half_extents"], gen.grip.jaw_depth_m)
         cands = action_from_params(sample_nu(st.rng, 16, modes, cfg.proposal, gen.support))
         grasp = [a for a in cands if st.executor.executable(st.qpos, a)][1]  # a lifting grasp
         miss = action_from_params(np.array([0.25, 0.25, 0.05, 0.0, 0.0, 0.05]))
@@ -108,6 +110,7 @@ def test_rollout_null_space_on_a_tiny_scene() -> None:
         assert both["max_angle_deg"] == max(both["angles_deg"])
         # a box: the realised perturbed states are the intended ones (no fit ambiguity)
         assert both["state_error_max"] < 1e-6
+        assert both["unstable_rollouts"] == 0 and only_miss["unstable_rollouts"] == 0
         # the measured kernel lives in the perturbable coordinates and is orthonormal
         k = both["measured_kernel"]
         assert np.abs(k[6:9]).max() == 0.0

@@ -18,7 +18,7 @@
   moved by +-``ident_sim_step`` along each of the 11 perturbable coordinates
   (all but the extents), the first ``ident_sim_probes`` executable candidates are
   rolled out again, and the null space of the central-difference Jacobian of
-  their ``(lift_m, slip_m)`` (relative tolerance ``ident_sim_rel_tol``) is
+  their ``(height_m, slip_m)`` (relative tolerance ``ident_sim_rel_tol``) is
   compared by principal angles with the analytic ``ker J_N[:, S]`` of the same
   probes. The object's angle column is the largest principal angle over its
   measured scenes.
@@ -130,11 +130,18 @@ def _simulator(data: Path, cfg: EvalConfig, corpus: list[dict[str, Any]]) -> dic
     sc = e4_sim.SimIdentConfig.from_extra(cfg.extra)
     got = e4_sim.corpus_measurement(data, ds, sc)
     rows = got["rows"]
+    for r in rows:  # the kernels follow from the stored Jacobians (crate rank_kernel); keep the JSON small
+        r.pop("measured_kernel")
+        r.pop("analytic_kernel")
     for obj in corpus:
         mine = [r for r in rows if r["object_id"] == obj["id"]]
-        angles = [r["max_angle_deg"] for r in mine if r["max_angle_deg"] is not None]
+        # scenes with a rollout MuJoCo flagged unstable are reported but left out of the angle
+        angles = [
+            r["max_angle_deg"] for r in mine if r["max_angle_deg"] is not None and not r["unstable_rollouts"]
+        ]
         obj["max_angle_deg"] = max(angles) if angles else None
         obj["sim_scenes"] = len(mine)
+        obj["sim_unstable_scenes"] = sum(1 for r in mine if r["unstable_rollouts"])
         obj["sim_kernel_dim"] = [r["measured_kernel_dim"] for r in mine]
         obj["sim_analytic_kernel_dim"] = [r["analytic_kernel_dim"] for r in mine]
     return {
@@ -149,6 +156,7 @@ def _simulator(data: Path, cfg: EvalConfig, corpus: list[dict[str, Any]]) -> dic
         "coordinates": [e4_sim.STATE_NAMES[j] for j in e4_sim.PERTURBABLE],
         "not_perturbed": [e4_sim.STATE_NAMES[j] for j in range(14) if j not in e4_sim.PERTURBABLE],
         "rollouts": int(sum(r["rollouts"] for r in rows)),
+        "unstable_rollouts": int(sum(r["unstable_rollouts"] for r in rows)),
         "seconds": got["seconds"],
         "rows": rows,
     }

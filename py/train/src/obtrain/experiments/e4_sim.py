@@ -5,9 +5,12 @@ corpus seed, so the object pose and physics are the dataset's to float64), the s
 ``x`` of Eq. state is perturbed along each *perturbable* basis direction ``e_j`` by
 ``+-h`` and the probe grasps are rolled out again (``GraspExecutor.rollout``; MuJoCo is
 deterministic, so the same input gives the same rollout). The measured outcome of a
-probe is the pair of continuous quantities the rollout returns, ``(lift_m, slip_m)``
-(the success indicator is binary and its finite difference is 0 or 1/h; it is not
-used). Central differences give the measured Jacobian ``J_sim`` (2 P x |S|); its
+probe is a pair of continuous quantities from the rollout, ``(height_m, slip_m)``: the
+object's height at the end of the hold relative to the unperturbed settled height (the
+rollout's ``lift_m`` re-referenced, so a probe that misses does not respond to ``t_z``)
+and the slip (the success indicator is binary and its finite difference is 0 or 1/h; it
+is not used). Rollouts MuJoCo flags unstable are counted (``unstable_rollouts``).
+Central differences give the measured Jacobian ``J_sim`` (2 P x |S|); its
 numerical null space (crate ``rank_kernel`` at relative tolerance ``rel_tol``) is the
 measured outcome-invariant subspace, compared by principal angles (crate
 ``principal_angles``) with the analytic ``ker J_N`` of the same probes
@@ -160,6 +163,7 @@ class PerturbedScene:
         self.r_box0 = Rotation.from_rotvec(self.x0[3:6]).as_matrix()
         self.centre = np.asarray(self.sm.spec.centre(), dtype=np.float64)
         self.state_error_max = 0.0
+        self.unstable = 0
 
     def configure(self, x: F64) -> tuple[F64, Any]:
         """Object ``qpos`` and physics realising the perturbable coordinates of ``x`` (written
@@ -189,8 +193,22 @@ class PerturbedScene:
         out = []
         for a in probes:
             r = self.ex.rollout(qpos, a)
+            self.unstable += int(self.diverged())
             out.extend([r.lift_m + float(qpos[2]) - float(self.p0[2]), r.slip_m])
         return np.asarray(out, dtype=np.float64)
+
+    def diverged(self) -> bool:
+        """Whether MuJoCo flagged the last rollout unstable (bad qpos/qvel/qacc: it then resets the
+        state and goes on, so the rollout's outcome is not the physics' answer)."""
+        import mujoco
+
+        w = self.sm.data.warning
+        bad = (
+            mujoco.mjtWarning.mjWARN_BADQPOS,
+            mujoco.mjtWarning.mjWARN_BADQVEL,
+            mujoco.mjtWarning.mjWARN_BADQACC,
+        )
+        return any(int(w[int(k)].number) > 0 for k in bad)
 
     def close(self) -> None:
         self.sm.set_physics(self.s.physics)
@@ -230,7 +248,10 @@ def measure_scene(
     x0 = ps.x0
     try:
         qpos0, _ = ps.configure(x0)
-        base_res = [ps.ex.rollout(qpos0, a) for a in probes]
+        base_res = []
+        for a in probes:
+            base_res.append(ps.ex.rollout(qpos0, a))
+            ps.unstable += int(ps.diverged())
         meas = measured_null_space(lambda x: ps.outcomes(x, probes), x0, PERTURBABLE, cfg.step, cfg.rel_tol)
         jac = meas["jacobian"]
     finally:
@@ -261,6 +282,7 @@ def measure_scene(
         "max_angle_deg": None if angles is None else max(angles),
         "rollouts": int(probes.shape[0] * (1 + 2 * len(PERTURBABLE))),
         "state_error_max": ps.state_error_max,
+        "unstable_rollouts": ps.unstable,
         "seconds": time.perf_counter() - t0,
         "measured_kernel": meas["kernel"],
         "analytic_kernel": ana_kern,
