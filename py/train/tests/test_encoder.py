@@ -50,7 +50,7 @@ def test_fusion_is_permutation_invariant_and_uses_every_view() -> None:
     torch.testing.assert_close(mu_p, mu)
     torch.testing.assert_close(lv_p, lv)
     mu_first, _ = enc(views[:, :1])
-    assert float((mu_first - mu).abs().max()) > 1e-3
+    assert float((mu_first - mu).abs().max().detach()) > 1e-3
 
 
 def test_resnet18_stem_depth_filter_is_mean_rgb() -> None:
