@@ -136,7 +136,7 @@ def test_masked_mean_is_the_mean_over_the_subset() -> None:
         other = views.clone()
         other[~mask] = 7.0
         torch.testing.assert_close(enc(other, mask)[0], mu, rtol=0, atol=0)
-        assert float((enc(other)[0] - enc(views)[0]).abs().max()) > 1e-3
+        assert float((enc(other)[0] - enc(views)[0]).abs().max().detach()) > 1e-3
 
 
 def test_masked_fusion_of_a_view_with_itself_does_not_shrink_spread() -> None:
