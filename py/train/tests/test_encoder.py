@@ -150,7 +150,7 @@ def test_masked_fusion_of_a_view_with_itself_does_not_shrink_spread() -> None:
         mu2, lv2 = enc(two, mask)
         torch.testing.assert_close(lv2, lv1, rtol=0, atol=1e-6)
         torch.testing.assert_close(mu2, mu1, rtol=0, atol=1e-6)
-        assert float((lv2 - (lv1 - math.log(2.0))).abs().min()) > 0.69
+        assert float((lv2 - (lv1 - math.log(2.0))).abs().min().detach()) > 0.69
 
 
 def test_view_set_mask_fuses_each_camera_once() -> None:
