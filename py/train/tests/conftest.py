@@ -1,10 +1,13 @@
 """Shared fixtures of the obtrain tests. torch runs on one thread (the CI
 machine is shared). ``small_synthetic`` is the seeded multi-view loop fixture
-of ``synthetic_data.py``; the synthetic-oracle test writes its data with
-``obsim.synthetic``."""
+of ``synthetic_data.py``; ``tiny_corpus`` is one ``obsim generate`` of
+configs/sim/tiny.toml shared by the tests that read a MuJoCo corpus; the
+synthetic-oracle test writes its data with ``obsim.synthetic``."""
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -27,3 +30,19 @@ def small_synthetic(tmp_path_factory: pytest.TempPathFactory) -> Path:
         tmp_path_factory.mktemp("small-synth"), {"train": 384, "val": 128, "cal": 200, "test": 200}, seed=3
     )
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """configs/sim/tiny.toml through the ``obsim generate`` CLI (read-only for the tests that use it)."""
+    data = tmp_path_factory.mktemp("tiny-corpus") / "tiny"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+    tiny = str(REPO / "configs/sim/tiny.toml")
+    subprocess.run(
+        [sys.executable, "-m", "obsim.cli", "generate", "--config", tiny, "--out", str(data), "--quiet"],
+        check=True,
+        env=env,
+        timeout=300,
+        cwd=REPO,
+    )
+    return data

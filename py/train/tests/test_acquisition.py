@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -151,19 +148,10 @@ def test_config_refuses_unknown_keys(tmp_path: Path) -> None:
     assert load_acquisition_config(REPO / "configs/train/acquisition.toml") == AcquisitionConfig()
 
 
-def test_cli_on_a_tiny_mujoco_corpus(tmp_path: Path) -> None:
+def test_cli_on_a_tiny_mujoco_corpus(tiny_corpus: Path, tmp_path: Path) -> None:
     """`obtrain acquisition` end to end: configs/sim/tiny.toml's 6 training scenes (8 ring views
     each) through the fixture bundle (its encoder takes the tiny config's 96 x 96 views)."""
-    data = tmp_path / "tiny"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-    tiny = str(REPO / "configs/sim/tiny.toml")
-    subprocess.run(
-        [sys.executable, "-m", "obsim.cli", "generate", "--config", tiny, "--out", str(data), "--quiet"],
-        check=True,
-        env=env,
-        timeout=300,
-        cwd=REPO,
-    )
+    data = tiny_corpus
     bundle = bundle_copy(tmp_path)
     cfg = tmp_path / "acq.toml"
     cfg.write_text("[acquisition]\nepochs = 20\nhidden = [32]\ntarget_samples = 16\n")

@@ -1,11 +1,9 @@
-"""Tiny MuJoCo corpus end to end: obsim generate, obtrain fit, export, calibrate, score."""
+"""Tiny MuJoCo corpus end to end: obsim generate (the session fixture `tiny_corpus`), obtrain fit, export,
+calibrate, score."""
 
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import outcome_bottleneck as ob
@@ -17,26 +15,8 @@ from obtrain.encoder import load_encoder
 REPO = Path(__file__).resolve().parents[3]
 
 
-def test_tiny_mujoco_corpus_end_to_end(tmp_path: Path) -> None:
-    data = tmp_path / "tiny"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "obsim.cli",
-            "generate",
-            "--config",
-            str(REPO / "configs/sim/tiny.toml"),
-            "--out",
-            str(data),
-            "--quiet",
-        ],
-        check=True,
-        env=env,
-        timeout=300,
-        cwd=REPO,
-    )
+def test_tiny_mujoco_corpus_end_to_end(tiny_corpus: Path, tmp_path: Path) -> None:
+    data = tiny_corpus
     run, bundle = tmp_path / "run", tmp_path / "bundle"
     cfg = str(REPO / "configs/train/tiny.toml")
     assert (

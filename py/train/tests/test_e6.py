@@ -8,7 +8,6 @@ small synthetic-oracle fit. Seeds: the corpora's own (tiny.toml seed 7, ``obsim 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -27,21 +26,6 @@ from obtrain.sensing import SCORING_DRAW, fold_ambiguities, lookahead_fold
 
 REPO = Path(__file__).resolve().parents[3]
 FIXTURE = REPO / "tests" / "fixtures" / "bundle-tiny"
-
-
-@pytest.fixture(scope="module")
-def tiny_corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    data = tmp_path_factory.mktemp("e6") / "tiny"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-    tiny = str(REPO / "configs/sim/tiny.toml")
-    subprocess.run(
-        [sys.executable, "-m", "obsim.cli", "generate", "--config", tiny, "--out", str(data), "--quiet"],
-        check=True,
-        env=env,
-        timeout=300,
-        cwd=REPO,
-    )
-    return data
 
 
 def test_e6_on_a_tiny_mujoco_corpus(tiny_corpus: Path, tmp_path: Path) -> None:
