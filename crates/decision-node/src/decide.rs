@@ -409,11 +409,22 @@ impl Engine {
         parts.into_iter().flatten().collect()
     }
 
-    fn count_reject(&mut self, code: RejectCode) -> (u64, u64) {
+    /// Counts the reject and builds its `/ob/reject` record (`kind` is
+    /// `latent` or `feedback`; `seq` the latent seq or the feedback's decision_seq).
+    fn reject_record(&mut self, kind: &str, seq: u64, scene_id: u64, rej: Reject) -> RejectRecord {
         self.counts.rejects_total += 1;
-        let c = self.counts.rejects.entry(code as u32).or_insert(0);
+        let c = self.counts.rejects.entry(rej.code as u32).or_insert(0);
         *c += 1;
-        (self.counts.rejects_total, *c)
+        RejectRecord {
+            kind: kind.into(),
+            seq,
+            scene_id,
+            code: rej.code as u32,
+            name: rej.code.name().into(),
+            detail: rej.detail,
+            count_total: self.counts.rejects_total,
+            count_code: *c,
+        }
     }
 
     /// Keeps what feedback on the decision `msg` will need: the executed
@@ -596,7 +607,6 @@ impl Engine {
         msg.reject_code = rej.code as u32;
         msg.n_cand = m.n_cand;
         self.counts.verdicts[Verdict::Rejected as usize] += 1;
-        let (count_total, count_code) = self.count_reject(rej.code);
         self.remember(&msg, Verdict::Rejected, filter.q_hat, filter.alpha_t, None);
         let record = DecisionRecord {
             seq: m.seq,
@@ -629,16 +639,7 @@ impl Engine {
             payload: hex(bytes_of(&msg)),
             timing: DecisionTiming::default(),
         };
-        let reject = RejectRecord {
-            kind: "latent".into(),
-            seq: m.seq,
-            scene_id: m.scene_id,
-            code: rej.code as u32,
-            name: rej.code.name().into(),
-            detail: rej.detail,
-            count_total,
-            count_code,
-        };
+        let reject = self.reject_record("latent", m.seq, m.scene_id, rej);
         LatentOutcome { msg, record, reject: Some(reject), probe }
     }
 
@@ -883,17 +884,7 @@ impl Engine {
                     alpha_t: filter.alpha_t as f32,
                     ..DecisionMsg::default()
                 };
-                let (count_total, count_code) = self.count_reject(rej.code);
-                let record = RejectRecord {
-                    kind: "feedback".into(),
-                    seq: f.decision_seq,
-                    scene_id: f.scene_id,
-                    code: rej.code as u32,
-                    name: rej.code.name().into(),
-                    detail: rej.detail,
-                    count_total,
-                    count_code,
-                };
+                let record = self.reject_record("feedback", f.decision_seq, f.scene_id, rej);
                 FeedbackOutcome::Rejected(msg, record)
             }
             Ok(entry) => {

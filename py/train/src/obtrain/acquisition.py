@@ -35,13 +35,12 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import tomllib
 import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
 import outcome_bottleneck as ob
-from obtrain.config import ConfigError, config_hash, table_to_dataclass
+from obtrain.config import ConfigError, config_hash, read_toml, table_to_dataclass
 from obtrain.data import load_dataset
 from obtrain.encoder import load_encoder
 from obtrain.export import MANIFEST, write_manifest
@@ -92,12 +91,7 @@ def load_acquisition_config(path: Path | None) -> AcquisitionConfig:
     """Reads ``[acquisition]`` from a TOML file (defaults without one)."""
     if path is None:
         return AcquisitionConfig()
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{path}: no such config file") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    data = read_toml(path)
     for section in data:
         if section != "acquisition":
             raise ConfigError(f"{path}: unknown table [{section}] (known: acquisition)")

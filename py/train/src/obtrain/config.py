@@ -279,18 +279,23 @@ def parse_override(text: str) -> tuple[str, str, object]:
     return section, key, value
 
 
+def read_toml(path: Path) -> dict[str, Any]:
+    """The TOML table of ``path``; a missing file or invalid TOML is a :class:`ConfigError` naming it."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{path}: no such config file") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+
+
 def load_fit_config(path: Path | None, overrides: list[str] | None = None) -> FitConfig:
     """Reads a TOML training config and applies ``--set section.key=value`` overrides."""
     data: dict[str, object] = {}
     where = "<defaults>"
     if path is not None:
         where = str(path)
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except FileNotFoundError as exc:
-            raise ConfigError(f"{path}: no such config file") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+        data = read_toml(path)
     for text in overrides or []:
         section, key, value = parse_override(text)
         table = data.setdefault(section, {})
