@@ -86,6 +86,18 @@ def test_bootstrap_is_seeded_per_label() -> None:
     assert a["ci95"][0] < x.mean() < a["ci95"][1]
 
 
+def test_results_doc_keeps_the_discussion_beside_the_json(tmp_path: Path) -> None:
+    from obtrain.experiments.report import write_results_doc
+
+    meta = {"study": "s", "config": "c.toml", "scale": "tiny", "corpora": []}
+    doc = write_results_doc(tmp_path, tmp_path / "r.md", meta)
+    assert "Where ours agrees" not in doc.read_text()
+    (tmp_path / "discussion.md").write_text("## Where ours agrees\n\nE3 only.\n")
+    text = write_results_doc(tmp_path, tmp_path / "r.md", meta).read_text()
+    assert "## Where ours agrees\n\nE3 only.\n" in text
+    assert text.index("Where ours agrees") > text.index("Intervals are 95%")
+
+
 def test_every_variant_of_the_study_is_a_valid_fit_config() -> None:
     cfg = load_study_config(SMALL)
     plan = fit_plan(cfg)

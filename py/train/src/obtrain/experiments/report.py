@@ -606,6 +606,11 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
         "fixed); the paper gives none. Seeds and protocols: `obtrain.experiments.common`.",
         "",
     ]
+    # A hand-written reading of the numbers, kept beside the JSON it discusses, so that
+    # regenerating the page keeps it.
+    discussion = study_dir / "discussion.md"
+    if discussion.is_file():
+        lines += [discussion.read_text().rstrip(), ""]
     for corpus in meta.get("corpora", []):
         res = study_dir / corpus / "results"
         lines += [f"## Corpus: {corpus}", ""]
