@@ -138,6 +138,15 @@ pub enum Error {
         /// Flat index of the first non-finite value.
         index: usize,
     },
+    /// A probe update (Eq. tta) left the finite range: a gradient or an
+    /// iterate became NaN or infinite.
+    #[error("probe update diverged at step {step} (objective {loss} before that step)")]
+    ProbeDiverged {
+        /// The 0-based step whose update was not finite.
+        step: usize,
+        /// The Monte-Carlo objective at the start of that step.
+        loss: f64,
+    },
 }
 
 /// Result alias of the crate.

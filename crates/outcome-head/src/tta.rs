@@ -10,7 +10,12 @@
 //!
 //! with the expectation estimated by reparameterised samples
 //! `z = mu' + exp(logvar'/2) * eps` and a hard trust region
-//! `||mu' - mu|| <= delta` (a projection after every step). The gradient
+//! `||mu' - mu|| <= delta` (a projection after every step). Each step's
+//! length on mu' and on logvar' is capped at delta: a step longer than the
+//! trust region cannot be taken anyway, and a sharp head (a margin scale of
+//! 1e-3, say) otherwise throws logvar' out of range in one step and the next
+//! objective overflows. An update that still leaves the finite range is
+//! refused with [`Error::ProbeDiverged`] rather than returned. The gradient
 //! flows through the samples, so the variance moves too: evaluating the head
 //! at `mu'` alone would make `dL/dlogvar'` zero apart from the KL term
 //! (named regression `tta_grad_through_samples`). `lambda = 1` is the default
@@ -208,18 +213,30 @@ pub fn assimilate(
     let mut rng = rng_for(seed, stream);
     let mut eps = vec![0.0_f32; cfg.samples * d];
     let mut losses = Vec::with_capacity(cfg.steps);
-    for _ in 0..cfg.steps {
+    for step in 0..cfg.steps {
         standard_normals(&mut rng, &mut eps);
         let g = objective_grad(lik, prior, &q, &eps, cfg.lambda)?;
         losses.push(g.loss);
+        let eta_mu = capped_step(&g.grad_mu, cfg.step_size, cfg.trust_radius);
+        let eta_lv = capped_step(&g.grad_logvar, cfg.step_size, cfg.trust_radius);
         for j in 0..d {
-            q.mu[j] -= cfg.step_size * g.grad_mu[j];
-            q.logvar[j] -= cfg.step_size * g.grad_logvar[j];
+            q.mu[j] -= eta_mu * g.grad_mu[j];
+            q.logvar[j] -= eta_lv * g.grad_logvar[j];
         }
         project(&mut q.mu, &prior.mu, cfg.trust_radius);
+        if !(q.mu.iter().chain(&q.logvar).all(|x| x.is_finite()) && g.loss.is_finite()) {
+            return Err(Error::ProbeDiverged { step, loss: g.loss });
+        }
     }
     let mean_shift = shift(&q.mu, &prior.mu);
     Ok(Assimilation { posterior: q, losses, mean_shift })
+}
+
+/// The step size for gradient `g`: `eta`, or less so that `eta * ||g||` is at
+/// most `cap` (no cap when `cap` is infinite).
+fn capped_step(g: &[f32], eta: f32, cap: f32) -> f32 {
+    let norm = g.iter().map(|&x| (x as f64).powi(2)).sum::<f64>().sqrt();
+    if cap.is_finite() && eta as f64 * norm > cap as f64 { (cap as f64 / norm) as f32 } else { eta }
 }
 
 fn shift(mu: &[f32], mu0: &[f32]) -> f64 {
@@ -487,6 +504,40 @@ mod tests {
         let cfg = TtaConfig { steps: 50, samples: 8, step_size: 0.05, trust_radius: 0.25, lambda: 1.0 };
         let res = assimilate(&lik, &prior, &cfg, 1, 2).unwrap();
         assert!(res.mean_shift <= 0.25 + 1e-6 && res.mean_shift > 0.24, "shift {}", res.mean_shift);
+    }
+
+    /// A likelihood whose gradient is NaN everywhere (a broken head).
+    struct NanLik;
+
+    impl ProbeLikelihood for NanLik {
+        fn latent_dim(&self) -> usize {
+            2
+        }
+        fn nll_grad(&self, _z: &[f32], _m: usize, nll: &mut [f64], grad: &mut [f32]) {
+            nll.fill(1.0);
+            grad.fill(f32::NAN);
+        }
+    }
+
+    /// A sharp likelihood (tau = 1e-3, the observation 20 prior standard
+    /// deviations away) has gradients near 2e7: each step is capped at the
+    /// trust radius on mu' and on logvar', and the update stays finite; a NaN
+    /// gradient is a typed error, not a NaN posterior.
+    #[test]
+    fn steps_are_capped_and_divergence_is_refused() {
+        let lik = GaussianLik { d: 2, y: 20.0, tau: 1e-3 };
+        let prior = Gaussian { mu: vec![0.0, 0.3], logvar: vec![0.0, -1.0] };
+        let cfg = TtaConfig { steps: 5, samples: 16, step_size: 0.05, trust_radius: 0.5, lambda: 1.0 };
+        let res = assimilate(&lik, &prior, &cfg, 4, 7).unwrap();
+        assert!(res.posterior.mu.iter().chain(&res.posterior.logvar).all(|x| x.is_finite()));
+        assert!(res.mean_shift <= 0.5 + 1e-6, "shift {}", res.mean_shift);
+        let moved = shift(&res.posterior.logvar, &prior.logvar);
+        assert!(moved > 0.1 && moved <= 5.0 * 0.5 + 1e-5, "logvar moved {moved}");
+        assert!(res.losses.iter().all(|l| l.is_finite()));
+        match assimilate(&NanLik, &prior, &cfg, 0, 0) {
+            Err(Error::ProbeDiverged { step: 0, loss }) => assert_eq!(loss, 1.0),
+            other => panic!("expected ProbeDiverged at step 0, got {other:?}"),
+        }
     }
 
     #[test]

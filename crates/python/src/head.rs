@@ -26,6 +26,7 @@ create_exception!(outcome_bottleneck, HashMismatchError, HeadError, "A file diff
 create_exception!(outcome_bottleneck, InputShapeError, HeadError, "An input array has the wrong shape.");
 create_exception!(outcome_bottleneck, InvalidArgumentError, HeadError, "A scalar argument is out of range.");
 create_exception!(outcome_bottleneck, NonFiniteInputError, HeadError, "An input array holds NaN or infinity.");
+create_exception!(outcome_bottleneck, ProbeDivergedError, HeadError, "A probe update left the finite range.");
 
 /// Maps each `outcome_head::Error` variant to its exception class.
 fn to_py(e: Error) -> PyErr {
@@ -45,6 +46,7 @@ fn to_py(e: Error) -> PyErr {
         Error::InputShape { .. } => InputShapeError::new_err(msg),
         Error::InvalidArgument { .. } => InvalidArgumentError::new_err(msg),
         Error::NonFiniteInput { .. } => NonFiniteInputError::new_err(msg),
+        Error::ProbeDiverged { .. } => ProbeDivergedError::new_err(msg),
     }
 }
 
@@ -443,5 +445,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("InputShapeError", py.get_type::<InputShapeError>())?;
     m.add("InvalidArgumentError", py.get_type::<InvalidArgumentError>())?;
     m.add("NonFiniteInputError", py.get_type::<NonFiniteInputError>())?;
+    m.add("ProbeDivergedError", py.get_type::<ProbeDivergedError>())?;
     Ok(())
 }

@@ -117,6 +117,7 @@ def probe_update(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> dict[s
     u_final = np.zeros((n_ep, n_a))
     probe_success = np.zeros(n_ep)
     moved = np.zeros(n_ep)
+    diverged = 0
     for i in range(n_ep):
         rng = np.random.default_rng(np.random.SeedSequence([seed, PROBE_STREAM, i]))
         a_probe_set = sample_actions(rng, n_a).astype(np.float32)
@@ -137,21 +138,26 @@ def probe_update(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> dict[s
         y_margin = mean_m + 0.05 * n_margin
         y_slip = 0.0 if u_zero < _sigmoid(np.array(logit_p + 1.0)) else float(np.exp(lam_s + 0.3 * n_slip))
         probe_success[i] = y_succ
-        mu_post, lv_post, _ = head.assimilate_probe(
-            mu[i],
-            logvar[i],
-            a_p,
-            y_succ,
-            y_margin,
-            y_slip,
-            steps=int(params["steps"]),
-            samples=int(params["samples"]),
-            step_size=float(params["step_size"]),
-            trust_radius=float(params["trust_radius"]),
-            lambda_=1.0,
-            seed=cfg.latent_seed,
-            stream=i,
-        )
+        try:
+            mu_post, lv_post, _ = head.assimilate_probe(
+                mu[i],
+                logvar[i],
+                a_p,
+                y_succ,
+                y_margin,
+                y_slip,
+                steps=int(params["steps"]),
+                samples=int(params["samples"]),
+                step_size=float(params["step_size"]),
+                trust_radius=float(params["trust_radius"]),
+                lambda_=1.0,
+                seed=cfg.latent_seed,
+                stream=i,
+            )
+        except ob.ProbeDivergedError:
+            # As the node does: a diverged update leaves the belief at the prior; counted.
+            mu_post, lv_post = mu[i], logvar[i]
+            diverged += 1
         moved[i] = float(np.linalg.norm(np.asarray(mu_post, dtype=np.float64) - mu[i]))
         p_final[i] = _sigmoid(
             np.asarray(outcome_parameters(x, a_final.astype(np.float64))[0], dtype=np.float64)
@@ -211,6 +217,7 @@ def probe_update(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> dict[s
         "calibration": {"protocol": cal.protocol, "alpha": cal.alpha, "n": cal.n, "q_hat": q_hat},
         "probe_success_rate": float(probe_success.mean()),
         "posterior_mean_shift": {"mean": float(moved.mean()), "max": float(moved.max())},
+        "updates_diverged": diverged,
         "conditions": report,
         "paired_success_difference": {
             "without_abstention": rate(succ_post - succ_prior, "E6/probe/diff/act"),
