@@ -413,7 +413,54 @@ def _e6(d: dict[str, Any]) -> list[str]:
         "",
     ]
     lines += _table(["second view", "reduction (ours)", "(paper)"], rows)
+    lines += _probe_update(d.get("probe_update"))
     return [*lines, *(f"![{f[:-4]}](RES/{f})" for f in d.get("figures", [])), ""]
+
+
+def _probe_update(pu: Any) -> list[str]:
+    """The probe-update table of E6 (synthetic oracle), when the JSON has one."""
+    if not isinstance(pu, dict):
+        return []
+    paper = pu.get("paper", {})
+    conds = pu["conditions"]
+    rows = []
+    for name, label in (
+        ("without_probe_assimilation", "without assimilation"),
+        ("with_probe_assimilation", "with assimilation"),
+    ):
+        for mode, how, ref in (
+            ("without_abstention", "always act", _f(paper.get("success_without_abstention"))),
+            (
+                "with_abstention",
+                "abstain (filter)",
+                f"{_f(paper.get('success_with_abstention'))} ({paper.get('abstained', '?')} abstained)",
+            ),
+        ):
+            c = conds[name][mode]
+            paper_cell = ref if name == "with_probe_assimilation" else "--"
+            rows.append(
+                [
+                    f"{label}, {how}",
+                    str(c["acted"]),
+                    str(c["abstained"]),
+                    _f(c["success_when_acting"]),
+                    paper_cell,
+                ]
+            )
+    cal = pu.get("calibration", {})
+    diff = pu.get("paired_success_difference", {}).get("without_abstention")
+    shift = pu.get("posterior_mean_shift", {})
+    return [
+        "",
+        f"**E6 probe update** (synthetic oracle, {pu.get('episodes')} episodes, {pu.get('candidates')} "
+        f"candidates, K = {pu.get('k')}; filter {cal.get('protocol')} at alpha = {cal.get('alpha')}, "
+        f"q_hat {_f(cal.get('q_hat'))}; posterior mean shift {_f(shift.get('mean'))} mean, "
+        f"{_f(shift.get('max'))} max; {pu.get('updates_diverged', 0)} updates diverged)",
+        "",
+        *_table(["condition", "acted", "abstained", "success when acting (ours)", "(paper)"], rows),
+        f"Paired difference with minus without assimilation, always acting: {_f(diff)}.",
+        "",
+    ]
 
 
 def _e7(d: dict[str, Any]) -> list[str]:
