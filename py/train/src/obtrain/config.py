@@ -85,6 +85,9 @@ AUTOCAST = ("bf16", "none")
 #: ``[train] view_subsets``: "fixed" fuses the model's view set (``[model] views``) in every step;
 #: "random" fuses a seeded random non-empty subset of it per training scene (docs/training.md).
 VIEW_SUBSETS = ("fixed", "random")
+#: ``[train] importance_weights``: "rho" weights each executable pair by d rho / d nu (the
+#: rho-risk of Algorithm 1); "none" weights them equally (the nu-risk; a diagnostic, docs/training.md).
+IMPORTANCE_WEIGHTS = ("rho", "none")
 
 
 class ConfigError(ValueError):
@@ -138,7 +141,9 @@ class TrainConfig:
     the first ``[model] views`` or all) or ``random`` (each training scene fuses
     a random non-empty subset of that set, drawn per (seed, epoch, scene); see
     :func:`obtrain.fit.random_view_mask`). Validation, calibration, scoring and
-    the experiments always use the fixed set.
+    the experiments always use the fixed set. ``importance_weights``: ``rho``
+    (Algorithm 1) or ``none`` (every executable pair weighs the same, in training
+    and in the validation distortions).
     """
 
     epochs: int = 60
@@ -162,11 +167,16 @@ class TrainConfig:
     max_train_scenes: int = 0
     val_samples_seed: int = 12345
     view_subsets: str = "fixed"
+    importance_weights: str = "rho"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "exclude_objects", tuple(int(o) for o in self.exclude_objects))
         if self.view_subsets not in VIEW_SUBSETS:
             raise ValueError(f"view_subsets must be one of {VIEW_SUBSETS}, got {self.view_subsets!r}")
+        if self.importance_weights not in IMPORTANCE_WEIGHTS:
+            raise ValueError(
+                f"importance_weights must be one of {IMPORTANCE_WEIGHTS}, got {self.importance_weights!r}"
+            )
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         if self.autocast not in AUTOCAST:

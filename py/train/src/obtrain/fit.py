@@ -32,7 +32,7 @@ import os
 import platform
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -247,9 +247,18 @@ def predict(
     }
 
 
+def pair_weight_fold(fold: Fold, config: FitConfig) -> Fold:
+    """The fold whose ``weight`` the objective uses: d rho / d nu as stored
+    (``importance_weights = "rho"``), or ones (``"none"``, the nu-risk)."""
+    if config.train.importance_weights == "none":
+        return replace(fold, weight=np.ones_like(fold.weight))
+    return fold
+
+
 def validation_metrics(
     model: OutcomeModel, fold: Fold, config: FitConfig, device: torch.device
 ) -> dict[str, Any]:
+    fold = pair_weight_fold(fold, config)
     p = predict(model, fold, config, config.train.samples, config.train.val_samples_seed, device=device)
     s = p["s"]
     within, n_within = within_scene_auc(s, fold.success, fold.executable)
@@ -326,7 +335,7 @@ def fit(
     if init_weights is None and tc.init_weights:
         init_weights = Path(tc.init_weights)
     ds = dataset if dataset is not None else load_dataset(data, ("train", "val"))
-    train = _filter_objects(ds.folds["train"], tc.exclude_objects)
+    train = pair_weight_fold(_filter_objects(ds.folds["train"], tc.exclude_objects), config)
     val = _filter_objects(ds.folds["val"], tc.exclude_objects)
     if tc.max_train_scenes:
         train = train.select(np.arange(min(tc.max_train_scenes, train.n_scenes)))
