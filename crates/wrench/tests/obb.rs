@@ -47,13 +47,14 @@ fn refinement_beats_pca_on_a_rotated_union() {
 }
 
 /// The 13 LIBERO `stable_hope_objects`. Their directory comes from
-/// `OB_LIBERO_DIR`, else `../shared/assets/libero-hope` relative to the
-/// repository root. The collision hull is the union of the group-0 box geoms
-/// of each object's MuJoCo XML; its vertices are the corners of those boxes.
+/// `OB_LIBERO_DIR`, else the repository's `assets/libero-hope`. The collision
+/// hull is the union of the group-0 box geoms of each object's MuJoCo XML; its
+/// vertices are the corners of those boxes (the XML frame: the volumes do not
+/// depend on obsim's placement rotation).
 fn libero_dir() -> std::path::PathBuf {
     match std::env::var_os("OB_LIBERO_DIR") {
         Some(d) => d.into(),
-        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets/libero-hope"),
+        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/libero-hope"),
     }
 }
 
@@ -100,7 +101,7 @@ fn libero_obb_tightness() {
     assert!(
         dir.is_dir(),
         "LIBERO assets not found at {}: set OB_LIBERO_DIR to the folder holding the 13 \
-         stable_hope_objects (default ../shared/assets/libero-hope from the repository root)",
+         stable_hope_objects (default assets/libero-hope in the repository)",
         dir.display()
     );
     let names = [

@@ -1,8 +1,8 @@
 """Shared fixtures of the obsim tests.
 
 Rendering runs headless (``MUJOCO_GL=egl`` unless set). The LIBERO assets are
-read from ``OB_LIBERO_DIR`` (default ``../shared/assets/libero-hope`` relative
-to the repository root); a missing folder fails the LIBERO tests, never skips.
+read from the repository's ``assets/libero-hope`` (``OB_LIBERO_DIR`` overrides
+it); a missing folder fails the LIBERO tests, never skips.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from obsim.config import SimConfig, load_config, repository_root
+from obsim.objects import LIBERO_DIR
 
 ROOT = repository_root()
 TINY = ROOT / "configs" / "sim" / "tiny.toml"
@@ -29,6 +30,6 @@ def tiny_config() -> SimConfig:
 @pytest.fixture(scope="session")
 def libero_dir() -> Path:
     """The LIBERO asset folder (must exist)."""
-    d = Path(os.environ.get("OB_LIBERO_DIR", str(ROOT.parent / "shared" / "assets" / "libero-hope")))
+    d = Path(os.environ.get("OB_LIBERO_DIR", str(ROOT / LIBERO_DIR)))
     assert d.is_dir(), f"LIBERO assets not found at {d}: set OB_LIBERO_DIR"
     return d
