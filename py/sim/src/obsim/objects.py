@@ -18,6 +18,33 @@ a distinct procedural texture drawn from a seeded RNG (seed = object index).
 XML whose ``object`` body carries the group-0 collision geoms (the true hull)
 and a group-1 mesh geom with the visual mesh (legacy ``.msh``) and its
 texture. Missing or unreadable files raise :class:`AssetError` with the path.
+The repository carries the 13 objects in ``assets/libero-hope``
+(:data:`LIBERO_DIR`, relative to the repository root).
+
+Placement (:func:`libero_placement_quat`): LIBERO does not drop a HOPE object
+in its XML frame. Each object class of LIBERO's
+``libero/libero/envs/objects/hope_objects.py`` names a ``rotation`` (an angle
+range, or a dict of ranges per axis) and a ``rotation_axis``
+(``HopeBaseObject``'s default ``(pi/2, pi/2)`` about ``x``); the table samplers
+(``TableRegionSampler._sample_quat`` in
+``libero/libero/envs/regions/workspace_region_sampler.py``) turn them into a
+quaternion in robosuite's ``(x, y, z, w)`` order, and ``_reset_internal`` in
+``libero/libero/envs/bddl_base_domain.py`` writes those four numbers unchanged
+into the object's free joint, which MuJoCo reads as ``(w, x, y, z)``. The
+orientation the objects rest in within LIBERO is therefore that of the four
+numbers read as ``(w, x, y, z)``; it stands the bottles, cartons and cans up
+(the XML ``y`` axis becomes vertical, except for BBQ sauce, upright in its XML
+frame) and lays the flat boxes on their largest face. :func:`load_libero_object`
+applies that rotation to every collision and visual geom, so the
+:class:`ObjectSpec` is already in the placed frame (object-frame ``z`` is
+LIBERO's up) and the scene's random yaw and tilt come on top of it.
+
+Single box / curved (:data:`LIBERO_SINGLE_BOX`): the paper's split, an explicit
+list, not derived from the hull: single box = butter, cookies, cream cheese,
+chocolate pudding, popcorn, BBQ sauce; curved = alphabet soup, ketchup,
+macaroni and cheese, milk, orange juice, salad dressing, tomato sauce. (The
+hull does not decide it: BBQ sauce's hull is 3 boxes, macaroni and cheese's is
+one.) An object outside the 13 counts as a single box when its hull is one box.
 """
 
 from __future__ import annotations
@@ -32,6 +59,45 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+
+LIBERO_DIR = Path("assets") / "libero-hope"
+"""The in-repository LIBERO-HOPE assets, relative to the repository root."""
+
+LIBERO_SINGLE_BOX = frozenset(
+    {"butter", "cookies", "cream_cheese", "chocolate_pudding", "popcorn", "bbq_sauce"}
+)
+"""The paper's single-box LIBERO objects; the other 7 of the 13 are curved."""
+
+LIBERO_CURVED = frozenset(
+    {
+        "alphabet_soup", "ketchup", "macaroni_and_cheese", "milk", "orange_juice", "salad_dressing",
+        "tomato_sauce",
+    }
+)  # fmt: skip
+"""The paper's curved LIBERO objects."""
+
+_HALF_PI = float(np.pi / 2)
+
+LIBERO_ROTATION: dict[str, tuple[tuple[str, float], ...]] = {
+    "alphabet_soup": (("z", _HALF_PI),),
+    "bbq_sauce": (("x", _HALF_PI),),
+    "butter": (("x", 0.0),),
+    "chocolate_pudding": (("x", 0.0),),
+    "cookies": (("x", _HALF_PI),),
+    "cream_cheese": (("x", 0.0),),
+    "ketchup": (("x", _HALF_PI), ("z", _HALF_PI)),
+    "macaroni_and_cheese": (("x", _HALF_PI), ("z", _HALF_PI)),
+    "milk": (("x", _HALF_PI), ("z", _HALF_PI)),
+    "orange_juice": (("x", _HALF_PI), ("z", _HALF_PI)),
+    "popcorn": (("x", 0.0),),
+    "salad_dressing": (("x", _HALF_PI), ("z", _HALF_PI)),
+    "tomato_sauce": (("z", _HALF_PI),),
+}
+"""Per object, LIBERO's placement rotation (``hope_objects.py``): ``(axis, angle)`` in the
+order LIBERO composes them (every range there is a single angle). An object not listed gets
+``HopeBaseObject``'s default, ``pi/2`` about ``x``."""
+
+_LIBERO_DEFAULT_ROTATION: tuple[tuple[str, float], ...] = (("x", _HALF_PI),)
 
 
 class CorpusError(ValueError):
@@ -102,6 +168,39 @@ def quat_to_matrix(q: tuple[float, float, float, float] | FloatArray) -> FloatAr
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def quat_multiply(a: tuple[float, ...] | FloatArray, b: tuple[float, ...] | FloatArray) -> FloatArray:
+    """Hamilton product ``a b`` of quaternions in (w, x, y, z) order (rotation ``b`` first)."""
+    w1, x1, y1, z1 = (float(v) for v in a)
+    w0, x0, y0, z0 = (float(v) for v in b)
+    return np.array(
+        [
+            w1 * w0 - x1 * x0 - y1 * y0 - z1 * z0,
+            w1 * x0 + x1 * w0 + y1 * z0 - z1 * y0,
+            w1 * y0 - x1 * z0 + y1 * w0 + z1 * x0,
+            w1 * z0 + x1 * y0 - y1 * x0 + z1 * w0,
+        ]
+    )
+
+
+def libero_placement_quat(name: str) -> tuple[float, float, float, float]:
+    """The (w, x, y, z) orientation LIBERO gives object ``name`` on the table (module docstring).
+
+    Composes :data:`LIBERO_ROTATION`'s axis rotations as robosuite quaternions in (x, y, z, w)
+    order, later ones on the left, then reads the four numbers as (w, x, y, z), as MuJoCo does
+    with the free-joint ``qpos`` that LIBERO writes them into.
+    """
+    xyzw = np.array([0.0, 0.0, 0.0, 1.0])
+    for axis, angle in LIBERO_ROTATION.get(name, _LIBERO_DEFAULT_ROTATION):
+        step = np.zeros(4)
+        step["xyz".index(axis)] = np.sin(angle / 2)
+        step[3] = np.cos(angle / 2)
+        # Hamilton product in (x, y, z, w) order, as robosuite's quat_multiply(step, xyzw)
+        w_then = quat_multiply(np.roll(step, 1), np.roll(xyzw, 1))
+        xyzw = np.roll(w_then, -1)
+    q = xyzw / np.linalg.norm(xyzw)
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 def _geom_points(g: CollisionGeom) -> FloatArray:
@@ -412,8 +511,25 @@ def load_libero_object(xml_path: Path) -> ObjectSpec:
     MuJoCo does), commented-out mesh paths (ignored), geoms without a group
     attribute (group 0, MuJoCo's default), texture and material names shared
     between objects (renamed when the scene is built).
+
+    Every collision geom and the visual geom are rotated by
+    :func:`libero_placement_quat` of the folder's name about the XML frame's
+    origin, so that the returned spec (hull points, geom poses, half-extents,
+    centre) is in LIBERO's placed frame, z up.
     """
     data = _read_bytes(xml_path)
+    name = xml_path.parent.name
+    place = libero_placement_quat(name)
+    place_rot = quat_to_matrix(place)
+
+    def placed(
+        pos: tuple[float, ...], quat: tuple[float, float, float, float]
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        p = place_rot @ np.asarray(pos, dtype=np.float64)
+        q = quat_multiply(place, quat)
+        q = q / np.linalg.norm(q)
+        return (float(p[0]), float(p[1]), float(p[2])), (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
     try:
         root = ET.fromstring(data)
     except ET.ParseError as e:
@@ -441,7 +557,7 @@ def load_libero_object(xml_path: Path) -> ObjectSpec:
                 raise AssetError(f"{xml_path}: unsupported collision geom type '{kind}'")
             if min(size) <= 0:
                 raise AssetError(f"{xml_path}: non-positive geom size {size}")
-            collision.append(CollisionGeom(kind, size, (pos[0], pos[1], pos[2]), quat))
+            collision.append(CollisionGeom(kind, size, *placed(pos, quat)))
         elif group == "1" and kind == "mesh" and visual is None:
             visual = g
     if not collision:
@@ -469,15 +585,20 @@ def load_libero_object(xml_path: Path) -> ObjectSpec:
         raise AssetError(f"{base / str(tex_el.get('file'))}: not a PNG file")
     vpos = _floats(xml_path, visual, "pos", 3, (0.0, 0.0, 0.0))
     vquat = _unit_quat(xml_path, _floats(xml_path, visual, "quat", 4, (1.0, 0.0, 0.0, 0.0)))
+    visual_pos, visual_quat = placed(vpos, vquat)
+    if name in LIBERO_SINGLE_BOX or name in LIBERO_CURVED:
+        single_box = name in LIBERO_SINGLE_BOX
+    else:
+        single_box = len(collision) == 1 and collision[0].kind == "box"
     return ObjectSpec(
-        name=base.name,
-        single_box=len(collision) == 1 and collision[0].kind == "box",
+        name=name,
+        single_box=single_box,
         collision=collision,
         texture_png=png,
         visual_msh=msh,
         visual_scale=(scale[0], scale[1], scale[2]),
-        visual_pos=(vpos[0], vpos[1], vpos[2]),
-        visual_quat=vquat,
+        visual_pos=visual_pos,
+        visual_quat=visual_quat,
         source=str(xml_path),
     )
 
