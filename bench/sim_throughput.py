@@ -33,7 +33,7 @@ import numpy as np
 
 from obsim.config import load_config, repository_root
 from obsim.generate import SceneGenerator
-from obsim.proposal import action_from_params
+from obsim.proposal import sample_rho
 
 
 def main() -> None:
@@ -47,23 +47,16 @@ def main() -> None:
     for k in range(n_obj):  # warm-up: compile every model and start its renderer
         gen.scene(0, 10_000 + k, k)
 
-    # rollouts: centred top-down grasps on each settled object, 2 yaws x 2 openings
+    # rollouts: four rho draws (the admissible set) on each settled object
     rollouts = 0
     t_roll = 0.0
     for k in range(n_obj):
-        sm, ex = gen.model(k)
-        rng = np.random.default_rng(k)
-        qpos, _ = sm.drop_and_settle(rng)
-        for yaw in (0.0, np.pi / 2):
-            for w in (0.07, 0.08):
-                u = np.array([qpos[0], qpos[1], max(qpos[2], 0.02), yaw, 0.0, w])
-                a = action_from_params(u)
-                if not ex.executable(qpos, a):
-                    continue
-                t0 = time.perf_counter()
-                ex.rollout(qpos, a)
-                t_roll += time.perf_counter() - t0
-                rollouts += 1
+        st = gen.settle(0, 20_000 + k, k)
+        for a in sample_rho(st.rng, 4, st.admissible).actions:
+            t0 = time.perf_counter()
+            r = st.executor.rollout(st.qpos, a)
+            t_roll += time.perf_counter() - t0
+            rollouts += int(r.executable)
 
     # renders
     sm, _ = gen.model(0)

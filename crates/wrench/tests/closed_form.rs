@@ -20,7 +20,7 @@ fn antipodal_through_centre_is_positive_and_symmetric() {
     let (x, a) = centred();
     let l = label(&x, &a, &g);
     assert!(l.margin > 0.05, "margin {}", l.margin);
-    assert!(l.success(), "0.3 kg with mu 0.5 and 70 N must hold: {l:?}");
+    assert!(l.success(), "0.3 kg with mu 0.5 and the repository gripper must hold: {l:?}");
     assert_eq!(l.slip_m, 0.0);
 
     // Mirror: approach from the other side (+pi/2 about x): same epsilon.

@@ -109,7 +109,10 @@ fn bad_options_and_outputs_are_typed() {
 /// orthonormal and annihilated by J_N, and that rank + nullity = 14.
 #[test]
 fn cube_kernel_contains_the_symmetry_directions() {
-    let g = gripper();
+    // A 70 N hand (the repository's gripper grips with 12 N): the grip holds this 0.4 kg cube
+    // with margin, so the quasi-static slip stays 0 and only the contact symmetries are tested.
+    let mut g = gripper();
+    g.max_grip_force_n = 70.0;
     let h = 0.03;
     let x = state([0.5, 0.1, 0.2], [0.0; 3], [h; 3], 0.6, 0.4, [0.007, 0.0, 0.0]);
     let mut probes = Vec::new();

@@ -55,7 +55,10 @@ def test_unknown_fold(tmp_path: Path) -> None:
         ("timestep_s = 0.002", "timestep_s = -0.002", "rollout.timestep_s"),
         ("shard_size = 4", "shard_size = 0", "dataset.shard_size"),
         ('object_sampling = "cycle"', 'object_sampling = "random"', "dataset.object_sampling"),
-        ("rho_mix = 0.2", 'rho_mix = "half"', "proposal.rho_mix"),
+        ("rho_mix = 0.5", 'rho_mix = "half"', "proposal.rho_mix"),
+        ("rho_mix = 0.5", "rho_mix = 0.0", "proposal.rho_mix"),
+        ("com_fraction = 0.45", "com_fraction = 1.5", "scene.com_fraction"),
+        ("clearance_max_m = 0.03", "clearance_max_m = 0.001", "proposal.clearance_max_m"),
         ("success_height_m = 0.05", "success_height_m = 0.5", "rollout.success_height_m"),
     ],
 )

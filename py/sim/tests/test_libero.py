@@ -66,7 +66,7 @@ def test_all_objects_load_settle_render(libero_dir: Path, tiny_config: SimConfig
         try:
             rng = np.random.default_rng(i)
             sm.set_physics(sample_physics(tiny_config, spec, rng))
-            qpos, _ = sm.drop_and_settle(rng)
+            qpos, _, _ = sm.drop_and_settle(rng)
             low = float(sm.hull_world(qpos)[:, 2].min())
             assert -0.01 < low < 0.01, (spec.name, low)
             _, depth = sm.render_views()

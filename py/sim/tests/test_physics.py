@@ -33,7 +33,7 @@ def box_scene(tiny_config: SimConfig) -> tuple[SceneModel, GraspExecutor]:
 
 def _settle(sm: SceneModel, phys: Physics, seed: int) -> np.ndarray:
     sm.set_physics(phys)
-    qpos, _ = sm.drop_and_settle(np.random.default_rng(seed))
+    qpos, _, _ = sm.drop_and_settle(np.random.default_rng(seed))
     return qpos
 
 

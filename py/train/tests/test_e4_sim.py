@@ -3,9 +3,9 @@
 A known-answer case of the finite-difference null space (crate ``rank_kernel``), and real
 MuJoCo rollouts on one settled scene of ``configs/sim/tiny.toml`` (train scene 0, the tea
 box; candidates drawn from the scene's generator as ``obsim generate`` does): a probe that
-misses the object does not respond to the pose or the centre of mass, the centre of mass
-(ignored by MuJoCo for this body, see docs/study.md) lies in the measured null space, and
-with a real grasp added the angles to the analytic kernel lie in [0, 90] degrees.
+misses the object does not respond to the pose or the centre of mass, a real grasp responds
+to the centre of mass (MuJoCo applies it since the corpus issue: ``simple="false"`` and
+``mj_setConst``), and the angles to the analytic kernel lie in [0, 90] degrees.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import pytest
 
 from obsim.config import load_config
 from obsim.generate import SceneGenerator
-from obsim.proposal import action_from_params, focus_modes, sample_nu
+from obsim.proposal import sample_nu
 from obtrain.experiments import e4_sim
 
 REPO = Path(__file__).resolve().parents[3]
@@ -72,23 +72,24 @@ def test_rollout_null_space_on_a_tiny_scene() -> None:
         assert st.object_id == 0
         np.testing.assert_array_equal(st.state, again.state)
         np.testing.assert_array_equal(st.qpos, again.qpos)
-        box = st.box
-        modes = focus_modes(box["center"], box["rotation"], box["half_extents"], gen.grip.jaw_depth_m)
-        cands = action_from_params(sample_nu(st.rng, 16, modes, cfg.proposal, gen.support))
-        grasp = [a for a in cands if st.executor.executable(st.qpos, a)][1]  # a lifting grasp
-        miss = action_from_params(np.array([0.25, 0.25, 0.05, 0.0, 0.0, 0.05]))
+        cands = sample_nu(st.rng, 16, st.admissible).actions
+        lifting = [a for a in cands if st.executor.rollout(st.qpos, a).success]
+        assert lifting, "no lifting grasp among 16 nu draws"
+        grasp = lifting[0]
+        # a top-down grasp 25 cm away from the object (world_from_gripper = Rx(pi))
+        miss = np.array([0.25, 0.25, 0.05, np.pi, 0.0, 0.0, 0.05])
         assert st.executor.executable(st.qpos, miss)
         sc = e4_sim.SimIdentConfig(scenes_per_object=1, probes=2, step=1e-3, rel_tol=1e-2)
 
         only_miss = e4_sim.measure_scene(gen, 0, 0, 0, miss[None], gen.wrench_gripper, sc)
         assert only_miss["base_success"] == [0]
         assert only_miss["rollouts"] == 1 + 2 * 11
-        # a probe that misses cannot move the object: its height and slip do not respond to the
-        # pose (t, r) or the centre of mass (c); friction and mass only through the object's
-        # residual creep on the table (below 1e-3 m per unit log)
+        # a probe that misses cannot move the object: its height and slip respond to the pose
+        # (t, r), the centre of mass (c), friction and mass only through the resting object's
+        # residual creep on the table (below 1e-4 and 1e-3 m per unit)
         jm = only_miss["jacobian"]
         pose_and_com = [0, 1, 2, 3, 4, 5, 8, 9, 10]
-        assert np.abs(jm[:, pose_and_com]).max() < 1e-9
+        assert np.abs(jm[:, pose_and_com]).max() < 1e-4  # residual creep of the resting object
         assert np.abs(jm).max() < 1e-3
         assert only_miss["measured_rank"] <= 1
 
@@ -97,14 +98,10 @@ def test_rollout_null_space_on_a_tiny_scene() -> None:
         assert both["analytic_rank"] + both["analytic_kernel_dim"] == 11
         assert both["measured_rank"] <= 3  # the missing probe's rows are (near) zero
         assert both["base_success"][1] == 1  # the grasp lifts the box
-        # MuJoCo 4's compiler marks this body's inertial frame as its own (body_sameframe = 1, the
-        # hull box centred at the origin), so the per-scene centre of mass written into body_ipos
-        # never takes effect: the c columns are exactly 0 and c lies in the measured null space
-        assert int(st.model.model.body_sameframe[st.model.object_body]) == 1
-        assert np.all(both["jacobian"][:, 8:11] == 0.0)
-        c_dirs = np.eye(14)[:, 11:14]
-        c_angles = e4_sim.subspace_angles_deg(both["measured_kernel"], c_dirs)
-        assert c_angles is not None and max(c_angles) < 1e-6
+        # the centre of mass acts: the body is not compiled as simple, and the lifting grasp's
+        # height or slip responds to c (the c columns of its rows are not all zero)
+        assert int(st.model.model.body_simple[st.model.object_body]) == 0
+        assert np.abs(both["jacobian"][2:, 8:11]).max() > 0.0
         assert both["angles_deg"] is not None
         assert all(0.0 <= a <= 90.0 for a in both["angles_deg"])
         assert both["max_angle_deg"] == max(both["angles_deg"])

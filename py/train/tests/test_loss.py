@@ -10,7 +10,15 @@ import torch
 from obtrain.config import HeadConfig
 from obtrain.distributions import d_marg, d_post, kl_standard_normal, log_lik
 from obtrain.export import fresh_head
-from obtrain.loss import LossWeights, head_cross_batch, is_warmup, outcome_loss, pair_weights, rate_weight
+from obtrain.loss import (
+    LossWeights,
+    head_cross_batch,
+    is_warmup,
+    outcome_loss,
+    pair_weights,
+    rate_weight,
+    scene_weights,
+)
 
 
 def _batch(seed: int = 0, b: int = 3, k: int = 8, n: int = 5, d: int = 4) -> dict[str, torch.Tensor]:
@@ -126,5 +134,20 @@ def test_head_cross_batch_matches_per_scene_cross() -> None:
 
 
 def test_importance_weights_need_an_executable_pair() -> None:
-    with pytest.raises(ValueError, match="no executable pair"):
+    with pytest.raises(ValueError, match="no scene with an executable pair"):
         pair_weights(torch.ones(2, 3), torch.zeros(2, 3, dtype=torch.bool))
+
+
+def test_weights_self_normalised_per_scene() -> None:
+    # Algorithm 1: w = d rho / d nu, self-normalised within each scene (the per-scene estimate of
+    # the scene's rho-risk), scenes averaged: a scene whose weights are all scaled by 100 keeps
+    # its share of the batch, and a scene without an executable pair gets none.
+    weight = torch.tensor([[1.0, 3.0, 2.0], [100.0, 100.0, 300.0], [5.0, 5.0, 5.0]])
+    executable = torch.tensor([[True, True, False], [True, True, True], [False, False, False]])
+    w_scene, n = scene_weights(weight, executable)
+    assert int(n) == 2
+    torch.testing.assert_close(w_scene[0], torch.tensor([0.25, 0.75, 0.0]))
+    torch.testing.assert_close(w_scene[1], torch.tensor([0.2, 0.2, 0.6]))
+    assert float(w_scene[2].abs().sum()) == 0.0
+    w = pair_weights(weight, executable)
+    torch.testing.assert_close(w.sum(dim=1), torch.tensor([0.5, 0.5, 0.0]))

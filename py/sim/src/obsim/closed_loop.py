@@ -259,23 +259,16 @@ class ClosedLoop:
 
     def scene(self, index: int) -> SceneRecord:
         """Runs one scene to its final verdict (and its feedback when it acted)."""
-        from obsim.proposal import action_from_params, focus_modes, sample_nu
-        from obsim.scene import sample_physics
+        from obsim.proposal import sample_nu
         from outcome_bottleneck import wrench
 
         cfg, gen = self.cfg, self.gen
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, CLOSED_LOOP_STREAM, index]))
-        object_id = int(rng.integers(len(gen.specs)))
-        sm, ex = gen.model(object_id)
-        phys = sample_physics(cfg, sm.spec, rng)
-        sm.set_physics(phys)
-        qpos, _ = sm.drop_and_settle(rng)
-        state, box = sm.state(qpos, phys)
-        n = 0 if self.node_candidates else min(cfg.proposal.candidates, MAX_CAND)
-        modes = focus_modes(box["center"], box["rotation"], box["half_extents"], gen.grip.jaw_depth_m)
-        actions = (
-            action_from_params(sample_nu(rng, n, modes, cfg.proposal, gen.support)) if n else np.zeros((0, 7))
+        st = gen.settle_stream(
+            np.random.SeedSequence([self.seed, CLOSED_LOOP_STREAM, index]), None, f"closed-loop scene {index}"
         )
+        object_id, sm, ex, qpos, state, rng = st.object_id, st.model, st.executor, st.qpos, st.state, st.rng
+        n = 0 if self.node_candidates else min(cfg.proposal.candidates, MAX_CAND)
+        actions = sample_nu(rng, n, st.admissible).actions if n else np.zeros((0, 7))
         cand = [[float(x) for x in row] for row in actions.astype(np.float32)]
         rec = SceneRecord(index, object_id, sm.spec.name, n)
 

@@ -55,7 +55,15 @@ class SceneConfig:
     log_mass_mean: float
     log_mass_std: float
     com_fraction: float
-    """Centre-of-mass offset drawn uniformly in this fraction of the object's half-extents."""
+    """Centre of mass drawn uniformly in this fraction of the hull's half-extents, inside the hull."""
+    com_inset_m: float
+    """The centre of mass lies at least this far inside a collision geom."""
+    torsional_length_m: float
+    """Torsional friction coefficient of the object's contacts = ``mu_f`` times this length."""
+    rolling_length_m: float
+    """Rolling friction coefficient = ``mu_f`` times this length."""
+    settle_max_redraws: int
+    """A scene that does not settle (or goes unstable) is redrawn from its stream at most this often."""
 
 
 @dataclass(frozen=True)
@@ -91,21 +99,31 @@ class RolloutConfig:
 
 @dataclass(frozen=True)
 class ProposalConfig:
-    """Target measure rho and proposal nu (see :mod:`obsim.proposal`)."""
+    """Target measure rho and proposal nu on the admissible set (see :mod:`obsim.proposal`)."""
 
     candidates: int
-    workspace_xy_half_m: float
-    height_min_m: float
-    height_max_m: float
-    pitch_max_rad: float
-    width_min_m: float
     rho_mix: float
-    sigma_xy_m: float
-    sigma_z_m: float
-    yaw_kappa: float
-    sigma_pitch_rad: float
-    width_clearance_m: float
-    sigma_width_m: float
+    """lambda: nu = lambda rho + (1 - lambda) f, so w = d rho / d nu <= 1 / lambda."""
+    focus_share: float
+    """kappa: each focused coordinate's density is (1 - kappa) + kappa 3 (2 t - 1)^2 on [0, 1]."""
+    yaw_tolerance_rad: float
+    """Largest yaw of the closing axis away from the fitted box's axis."""
+    topdown_pitch_max_rad: float
+    """Top-down family: approach tilted about the closing axis by up to this much."""
+    side_tilt_max_rad: float
+    """Side family: approach tilted down from horizontal by up to this much."""
+    clearance_min_m: float
+    """Opening minus the box's projected width across the closing axis: lower bound."""
+    clearance_max_m: float
+    """... and upper bound (also capped by the gripper's largest opening)."""
+    palm_clearance_m: float
+    """The palm stays this far from the fitted box."""
+    table_clearance_m: float
+    """Every gripper part stays this far above the table."""
+    face_margin_m: float
+    """The pad centre stays this far inside the box face along the pad width."""
+    height_margin_m: float
+    """The pad centre stays this far inside the box's vertical extent."""
 
 
 @dataclass(frozen=True)
@@ -201,7 +219,10 @@ def _validate(path: str, cfg: SimConfig) -> None:
     for key in ("drop_height_m", "settle_speed_tol", "log_friction_std", "log_mass_std"):
         need(getattr(s, key) > 0, f"scene.{key}", "must be > 0")
     need(s.settle_max_steps >= 1, "scene.settle_max_steps", "must be >= 1")
-    need(0 <= s.com_fraction < 1, "scene.com_fraction", "must be in [0, 1)")
+    need(0 <= s.com_fraction <= 1, "scene.com_fraction", "must be in [0, 1]")
+    for key in ("com_inset_m", "torsional_length_m", "rolling_length_m"):
+        need(getattr(s, key) >= 0, f"scene.{key}", "must be >= 0")
+    need(s.settle_max_redraws >= 0, "scene.settle_max_redraws", "must be >= 0")
     need(s.drop_xy_half_range_m >= 0, "scene.drop_xy_half_range_m", "must be >= 0")
     c = cfg.camera
     need(c.count >= 1, "camera.count", "must be >= 1")
@@ -227,19 +248,15 @@ def _validate(path: str, cfg: SimConfig) -> None:
     )
     p = cfg.proposal
     need(1 <= p.candidates <= 32, "proposal.candidates", "must be in [1, 32] (LatentMsg holds 32)")
-    need(0 <= p.rho_mix <= 1, "proposal.rho_mix", "must be in [0, 1]")
-    need(p.height_max_m > p.height_min_m, "proposal.height_max_m", "must exceed height_min_m")
-    for key in (
-        "workspace_xy_half_m",
-        "sigma_xy_m",
-        "sigma_z_m",
-        "yaw_kappa",
-        "sigma_pitch_rad",
-        "sigma_width_m",
-    ):
-        need(getattr(p, key) > 0, f"proposal.{key}", "must be > 0")
-    need(0 <= p.pitch_max_rad < math.pi / 2, "proposal.pitch_max_rad", "must be in [0, pi/2)")
-    need(p.width_min_m > 0, "proposal.width_min_m", "must be > 0")
+    need(0 < p.rho_mix <= 1, "proposal.rho_mix", "must be in (0, 1] (w <= 1 / rho_mix)")
+    need(0 <= p.focus_share <= 1, "proposal.focus_share", "must be in [0, 1]")
+    need(0 <= p.yaw_tolerance_rad < math.pi / 4, "proposal.yaw_tolerance_rad", "must be in [0, pi/4)")
+    need(0 <= p.topdown_pitch_max_rad < math.pi / 2, "proposal.topdown_pitch_max_rad", "must be in [0, pi/2)")
+    need(0 <= p.side_tilt_max_rad < math.pi / 2, "proposal.side_tilt_max_rad", "must be in [0, pi/2)")
+    need(p.clearance_min_m > 0, "proposal.clearance_min_m", "must be > 0")
+    need(p.clearance_max_m > p.clearance_min_m, "proposal.clearance_max_m", "must exceed clearance_min_m")
+    for key in ("palm_clearance_m", "table_clearance_m", "face_margin_m", "height_margin_m"):
+        need(getattr(p, key) >= 0, f"proposal.{key}", "must be >= 0")
 
 
 def load_config(path: str | Path) -> SimConfig:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from obsim.generate import sha256_file
+from obsim.generate import CORPUS_VERSION, sha256_file
 
 PER_SHARD_KEYS = ("cam_K", "cam_T")
 """Keys stored once per shard (not stacked over scenes)."""
@@ -28,6 +28,19 @@ class DatasetError(ValueError):
     """A dataset folder is incomplete, or a shard does not match its manifest hash."""
 
 
+def check_corpus_version(manifest: dict[str, Any], path: Path) -> None:
+    """Refuses a MuJoCo corpus (its manifest names the ``simulator``) of another ``corpus_version``;
+    synthetic and hand-made test sets carry neither."""
+    if "simulator" not in manifest:
+        return
+    found = manifest.get("corpus_version", 1)
+    if found != CORPUS_VERSION:
+        raise DatasetError(
+            f"{path}: corpus_version {found}, this obsim reads {CORPUS_VERSION} (the corpus changed meaning: "
+            "centre of mass, rho/nu and labels; see docs/dataset.md); regenerate it with `obsim generate`"
+        )
+
+
 def load_manifest(directory: str | Path, verify: bool = False) -> dict[str, Any]:
     """Reads ``DIR/manifest.json``; with ``verify`` checks every shard's sha256."""
     d = Path(directory)
@@ -35,6 +48,7 @@ def load_manifest(directory: str | Path, verify: bool = False) -> dict[str, Any]
     if not path.is_file():
         raise DatasetError(f"{path}: no manifest (an incomplete dataset, or not a dataset folder)")
     manifest: dict[str, Any] = json.loads(path.read_text())
+    check_corpus_version(manifest, path)
     if verify:
         for fold in manifest["folds"].values():
             for s in fold["shards"]:

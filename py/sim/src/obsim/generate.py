@@ -38,12 +38,17 @@ import numpy.typing as npt
 
 from obsim.config import FOLD_NAMES, GripperGeometry, SimConfig, load_gripper_geometry, resolve_gripper_path
 from obsim.objects import ObjectSpec, load_corpus
-from obsim.proposal import action_from_params, focus_modes, sample_nu, support, weights
+from obsim.physics import Physics, sample_physics
+from obsim.proposal import Admissible, admissible_from_box, sample_nu
 from obsim.rollout import GraspExecutor
-from obsim.scene import Physics, SceneModel, camera_intrinsics, camera_poses, sample_physics
+from obsim.scene import SceneModel, camera_intrinsics, camera_poses
 
 SCHEMA_VERSION = 1
-"""Version of the shard layout and manifest (docs/dataset.md)."""
+"""Version of the shard file layout and manifest structure (docs/dataset.md)."""
+CORPUS_VERSION = 2
+"""Version of what the shards mean (docs/dataset.md): 2 = the centre of mass acts (``mj_setConst``),
+rho and nu on the admissible set with per-scene weights, success without the pad-contact rule,
+``unstable`` / ``jaws_on_object`` / ``settle_redraws`` stored. Readers refuse other versions."""
 
 SCENE_KEYS = (
     "rgb",
@@ -62,6 +67,11 @@ SCENE_KEYS = (
     "lift",
     "object_pose",
     "settle_steps",
+    "settle_redraws",
+    "unstable",
+    "jaws_on_object",
+    "pads_closed_on_object",
+    "grasp_family",
 )
 """Per-scene arrays of a shard, in file order (``cam_K`` and ``cam_T`` follow, once per shard)."""
 
@@ -144,7 +154,8 @@ def sha256_file(path: Path) -> str:
 class SettledScene:
     """A scene after the drop (:meth:`SceneGenerator.settle`): its object, model and executor, the
     sampled physics, the settled object ``qpos`` (7) and step count, the 14-D state with the box fit,
-    and the scene's generator positioned after the drop (the candidates are drawn from it next)."""
+    the admissible set, the number of redraws, and the scene's generator positioned after the drop
+    (the candidates are drawn from it next)."""
 
     object_id: int
     model: SceneModel
@@ -155,6 +166,8 @@ class SettledScene:
     state: npt.NDArray[np.float64]
     box: dict[str, Any]
     rng: np.random.Generator
+    admissible: Admissible
+    redraws: int
 
 
 class SceneGenerator:
@@ -169,7 +182,6 @@ class SceneGenerator:
         grip_path = resolve_gripper_path(cfg)
         self.grip: GripperGeometry = load_gripper_geometry(grip_path)
         self.wrench_gripper = wrench.Gripper.load(str(grip_path))
-        self.support = support(cfg.proposal, self.grip.max_opening_m)
         self._models: dict[int, tuple[SceneModel, GraspExecutor]] = {}
 
     def model(self, object_id: int) -> tuple[SceneModel, GraspExecutor]:
@@ -185,20 +197,44 @@ class SceneGenerator:
 
     def settle(self, fold_index: int, scene_index: int, global_index: int) -> SettledScene:
         """The first draws of :meth:`scene` (object, physics, drop) and the settled state, without
-        rendering or candidates; the scene's model is left with the scene's physics written in."""
+        rendering or candidates; the scene's model is left with the scene's physics written in.
+
+        A drop that does not come to rest within ``settle_max_steps``, that MuJoCo flags as
+        unstable, or whose fitted box admits no grasp of the gripper is redrawn (physics and drop,
+        the object kept) from the same scene generator, at most ``settle_max_redraws`` times; so
+        the scene stays a pure function of its seed."""
         cfg = self.cfg
         rng = self.scene_rng(fold_index, scene_index)
-        n_obj = len(self.specs)
-        if cfg.dataset.object_sampling == "cycle":
-            object_id = global_index % n_obj
-        else:
-            object_id = int(rng.integers(n_obj))
+        object_id = global_index % len(self.specs) if cfg.dataset.object_sampling == "cycle" else None
+        where = f"scene {scene_index} of fold {FOLD_NAMES[fold_index]}"
+        return self.settle_stream(rng, object_id, where)
+
+    def settle_stream(
+        self, rng: np.random.Generator | np.random.SeedSequence, object_id: int | None, where: str = "scene"
+    ) -> SettledScene:
+        """:meth:`settle` on any generator (the closed loop's scene streams too): the object (drawn
+        uniformly from ``rng`` when ``object_id`` is None), then physics and drop, redrawn as
+        :meth:`settle` describes."""
+        cfg = self.cfg
+        if isinstance(rng, np.random.SeedSequence):
+            rng = np.random.default_rng(rng)
+        if object_id is None:
+            object_id = int(rng.integers(len(self.specs)))
         sm, ex = self.model(object_id)
-        phys = sample_physics(cfg, sm.spec, rng)
-        sm.set_physics(phys)
-        qpos, steps = sm.drop_and_settle(rng)
-        state, box = sm.state(qpos, phys)
-        return SettledScene(object_id, sm, ex, phys, qpos, steps, state, box, rng)
+        for redraws in range(cfg.scene.settle_max_redraws + 1):
+            phys = sample_physics(cfg, sm.spec, rng)
+            sm.set_physics(phys)
+            qpos, steps, ok = sm.drop_and_settle(rng)
+            if not ok:
+                continue
+            state, box = sm.state(qpos, phys)
+            adm = admissible_from_box(box, self.grip, cfg.proposal)
+            if adm.families:
+                return SettledScene(object_id, sm, ex, phys, qpos, steps, state, box, rng, adm, redraws)
+        raise GenerateError(
+            f"{where} (object '{sm.spec.name}'): no drop came to rest stably with a graspable box in "
+            f"{cfg.scene.settle_max_redraws + 1} draws"
+        )
 
     def scene(self, fold_index: int, scene_index: int, global_index: int) -> dict[str, npt.NDArray[Any]]:
         """All arrays of one scene (the per-scene keys of :data:`SCENE_KEYS`, without the leading S axis)."""
@@ -207,14 +243,13 @@ class SceneGenerator:
         cfg = self.cfg
         st = self.settle(fold_index, scene_index, global_index)
         object_id, sm, ex, qpos, steps = st.object_id, st.model, st.executor, st.qpos, st.steps
-        state, box, rng = st.state, st.box, st.rng
+        state, rng = st.state, st.rng
         sm.restore(qpos)
         sm.park_gripper()
         rgb, depth = sm.render_views()
-        modes = focus_modes(box["center"], box["rotation"], box["half_extents"], self.grip.jaw_depth_m)
-        u = sample_nu(rng, cfg.proposal.candidates, modes, cfg.proposal, self.support)
-        actions = action_from_params(u)
-        w = weights(u, modes, cfg.proposal, self.support)
+        draws = sample_nu(rng, cfg.proposal.candidates, st.admissible)
+        actions, w = draws.actions, draws.weight
+        family_kind = np.array([st.admissible.families[int(f)].kind == "side" for f in draws.family])
         results = [ex.rollout(qpos, a) for a in actions]
         analytic = wrench.evaluate(state[None], actions[None], self.wrench_gripper)
         margin = np.nan_to_num(np.asarray(analytic["margin"][0], dtype=np.float64), nan=0.0)
@@ -236,6 +271,11 @@ class SceneGenerator:
             "lift": np.array([r.lift_m for r in results], dtype=np.float32),
             "object_pose": qpos.astype(np.float32),
             "settle_steps": np.array(steps, dtype=np.int32),
+            "settle_redraws": np.array(st.redraws, dtype=np.int16),
+            "unstable": np.array([r.unstable for r in results], dtype=bool),
+            "jaws_on_object": np.array([r.jaws_on_object for r in results], dtype=bool),
+            "pads_closed_on_object": np.array([r.pads_closed_on_object for r in results], dtype=bool),
+            "grasp_family": family_kind.astype(np.uint8),
         }
 
     def close(self) -> None:
@@ -305,6 +345,7 @@ class Progress:
 def _run_info(corpus: str, cfg: SimConfig) -> dict[str, Any]:
     return {
         "schema_version": SCHEMA_VERSION,
+        "corpus_version": CORPUS_VERSION,
         "corpus": corpus,
         "config_hash": cfg.hash(),
         "config": cfg.to_dict(),

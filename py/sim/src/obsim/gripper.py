@@ -35,6 +35,17 @@ PARK_POS = (0.0, 0.0, 3.0)
 """Where the gripper waits (out of every camera's view) while the object settles."""
 
 
+PALM_EXTRA_HALF_WIDTH_M = 0.01
+"""The palm is this much wider than the pads on each side along the pad width (gripper y)."""
+
+
+def palm_geometry(g: GripperGeometry) -> tuple[float, float, float]:
+    """The palm slab as the admissible set sees it: (distance of its centre behind the pad centre
+    along the approach, half-size along the pad width y, half-thickness along the approach)."""
+    th = g.finger_thickness_m
+    return g.jaw_depth_m + th / 2, g.pad_half_width_m + PALM_EXTRA_HALF_WIDTH_M, th / 2
+
+
 def _f(*v: float) -> str:
     return " ".join(f"{x:.6g}" for x in v)
 
@@ -72,7 +83,7 @@ def gripper_mjcf(g: GripperGeometry, r: RolloutConfig) -> tuple[str, str]:
         <joint name="gripper_z" type="slide" axis="0 0 1" damping="{palm_damping:.6g}"/>
         <inertial pos="{_f(0, 0, -depth - th / 2)}" mass="0.5" diaginertia="1e-3 1e-3 1e-3"/>
         <geom name="palm" type="box" pos="{_f(0, 0, -depth - th / 2)}"
-              size="{_f(palm_half_x, hw + 0.01, th / 2)}"
+              size="{_f(palm_half_x, hw + PALM_EXTRA_HALF_WIDTH_M, th / 2)}"
               group="2" rgba="0.3 0.3 0.35 1" friction="0.1 0.005 0.0001"/>{"".join(fingers)}
       </body>
     </body>"""

@@ -1,34 +1,59 @@
-"""Candidate grasps: the target measure rho, the boundary-focused proposal nu, and w = d rho / d nu.
+"""Candidate grasps: the target measure rho on the admissible set, the proposal nu, and w = d rho / d nu.
 
-Both measures live on the grasp parameters ``u = (p_x, p_y, p_z, yaw, pitch, w)``
-mapped to an action of Eq. action by :func:`action_from_params`: grasp centre
-``t_a = (p_x, p_y, p_z)`` (world, ``p_z`` above the table), orientation
-``world_from_gripper = Rz(yaw) Rx(pi) Rx(pitch)`` (approach from above, tilted
-by ``pitch`` about the closing axis), opening ``w``. The map is injective on the
-support, so the density ratio on ``u`` is the Radon-Nikodym derivative on the
-actions (the Jacobian cancels).
+Paper, "Learning Problem": rho is "supported on the admissible set" and has
+"full support on the admissible action set of every scene" (A3); training may
+draw from a boundary-focused proposal nu with ``w = d rho / d nu``
+(Algorithm 1, self-normalised per scene in ``obtrain fit``).
 
-Target rho (independent of the scene, Eq. gen): uniform on the box
-``U = [-X, X]^2 x [z_lo, z_hi] x [-pi/2, pi/2) x [-P, P] x [w_lo, w_max]``
-with ``X = workspace_xy_half_m``, ``P = pitch_max_rad``, ``w_max`` the gripper's
-largest opening; density ``rho(u) = 1 / vol(U)`` on U.
+**The admissible set** ``A(x)`` is defined from what the analytic tier sees:
+the fitted box (centre ``c``, axes ``R``, half-extents ``e``) and the gripper
+file, never the outcomes. A grasp is antipodal across one of the box's two
+most horizontal axes ``k`` (closing axis horizontal, yaw within
+``yaw_tolerance_rad`` of the axis), in one of three *families*: ``top``
+(approach from above, tilted about the closing axis by ``|pitch| <= P``) and
+``side+`` / ``side-`` (approach horizontal from either side along the pad
+width direction, tilted down by ``0 <= t <= T``). Within a family a grasp is
+the image of ``tau in [0, 1]^6`` under a fixed map (:meth:`Admissible.action`):
 
-Proposal nu(u | x) = ``rho_mix`` rho(u) + (1 - ``rho_mix``) f(u | x), where the
-boundary-focused component f is a two-mode mixture over the two most
-horizontal axes ``k`` of the fitted box (weights 1/2): with the box centre
-``c`` and the half-extent ``e_k`` across which the jaws close,
+1. yaw offset ``delta = delta_max (2 tau_0 - 1)``;
+2. pitch ``p = P (2 tau_1 - 1)`` (top) or ``p = +-(pi/2 - T tau_1)`` (side);
+3. clearance ``C = c_lo + (c_hi - c_lo) tau_2``, opening ``w = 2 h_x + C`` with
+   ``h_x`` the box's half-width across the closing axis (its support function)
+   and ``c_hi = min(clearance_max_m, max_opening - 2 h_x)``;
+4. offset along the closing axis ``(C - c_lo) / 2 (2 tau_3 - 1)`` (each pad
+   still clears the box by ``c_lo / 2``);
+5. offset ``s`` of the pad centre along the pad width, inside the box face
+   (less ``face_margin_m``), and for the side families also far enough out
+   that the palm clears the box by ``palm_clearance_m``;
+6. height ``h`` of the pad centre, inside the box's vertical extent (less
+   ``height_margin_m``), every gripper part ``table_clearance_m`` above the
+   table, and for ``top`` the palm ``palm_clearance_m`` above the box top.
 
-* ``p_x, p_y ~ TN(c_x, sigma_xy), TN(c_y, sigma_xy)``, ``p_z ~ TN(c_z, sigma_z)``,
-* ``yaw ~ vM_pi(yaw_k, kappa)``: von Mises of period pi centred on the yaw of
-  the closing direction ``k``, density ``exp(kappa cos(2 (yaw - yaw_k))) / (pi I0(kappa))``,
-* ``pitch ~ TN(0, sigma_pitch)``,
-* ``w ~ TN(2 e_k + width_clearance_m, sigma_width)``,
+Each coordinate is uniform between bounds that depend on the box and the
+coordinates before it; ``delta_max``, ``P`` and ``T`` are the largest values
+(up to the configured ones) for which every later interval is non-empty.
+Families whose bounds are empty are not admissible for the scene.
 
-each TN a normal truncated to the corresponding interval of U (closed-form
-density with the normal CDF), so nu and rho share the support U and
-``w(u) = rho(u) / nu(u | x)`` is finite everywhere. The focused component puts
-mass where grasps straddle the object's edges and just clear its width: the
-boundary between success and failure.
+**rho** picks a family uniformly among the admissible ones and draws ``tau``
+uniformly: ``rho`` is the image of the uniform law on ``families x [0, 1]^6``,
+so its support is all of ``A(x)`` (A3).
+
+**nu** = ``lambda rho + (1 - lambda) f`` (``lambda = rho_mix``). ``f`` picks
+the family as rho does and draws ``tau`` from the product density
+``g(tau_0) g(tau_1) g(tau_4) g(tau_5)`` (``tau_2``, ``tau_3`` uniform) with
+``g(t) = (1 - kappa) + kappa 3 (2 t - 1)^2`` (``kappa = focus_share``): mass
+moves towards the boundary of the admissible set (the yaw tolerance, large
+tilts, the face edges, the lowest and highest pad heights), where grasps turn
+from success to failure. Both measures are laws of ``(family, tau)`` pushed
+through the same map, so the density ratio is taken there, in closed form:
+
+    w = d rho / d nu = 1 / (lambda + (1 - lambda) g(tau_0) g(tau_1) g(tau_4) g(tau_5))  <=  1 / lambda.
+
+(Importance weighting on ``(family, tau)`` is exact for every function of the
+action.) The action of Eq. action is ``(t_a, r_a, w)`` with ``r_a`` the axis
+angle of ``world_from_gripper = [x, z x x, z]`` (``x`` the closing axis,
+``z`` the approach), the closing axis' yaw canonicalised to ``[-pi/2, pi/2)``
+by the gripper's symmetry (a turn by pi about the approach swaps the jaws).
 """
 
 from __future__ import annotations
@@ -39,169 +64,285 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
-from scipy.special import ndtr
 
-from obsim.config import ProposalConfig
+from obsim.config import GripperGeometry, ProposalConfig
+from obsim.gripper import palm_geometry
 
 FloatArray = npt.NDArray[np.float64]
 
-
-@dataclass(frozen=True)
-class Support:
-    """The box U of grasp parameters (lower and upper bounds of the six coordinates)."""
-
-    lo: FloatArray
-    hi: FloatArray
-
-    def volume(self) -> float:
-        """Lebesgue volume of U."""
-        return float(np.prod(self.hi - self.lo))
+FOCUSED = (0, 1, 4, 5)
+"""The coordinates of tau whose f-density is the boundary-focused g."""
+_GRID = 33
+"""Points per bound search (delta_max, P, T are the largest grid values whose intervals are non-empty)."""
 
 
-def support(p: ProposalConfig, max_opening_m: float) -> Support:
-    """U for a configuration and the gripper's largest opening."""
-    x = p.workspace_xy_half_m
-    lo = np.array([-x, -x, p.height_min_m, -math.pi / 2, -p.pitch_max_rad, p.width_min_m])
-    hi = np.array([x, x, p.height_max_m, math.pi / 2, p.pitch_max_rad, max_opening_m])
-    return Support(lo, hi)
-
-
-def action_from_params(u: FloatArray) -> FloatArray:
-    """Actions (..., 7) of Eq. action from parameters (..., 6)."""
-    u = np.asarray(u, dtype=np.float64)
-    flat = u.reshape(-1, 6)
-    rot = (
-        Rotation.from_euler("z", flat[:, 3:4])
-        * Rotation.from_rotvec(np.tile([math.pi, 0.0, 0.0], (len(flat), 1)))
-        * Rotation.from_euler("x", flat[:, 4:5])
-    )
-    out = np.concatenate([flat[:, :3], rot.as_rotvec(), flat[:, 5:6]], axis=1)
-    return np.asarray(out.reshape(*u.shape[:-1], 7), dtype=np.float64)
+class ProposalError(ValueError):
+    """A scene whose fitted box admits no grasp of the gripper (every family is empty)."""
 
 
 @dataclass(frozen=True)
-class FocusModes:
-    """The two modes of the focused component, from the fitted box."""
+class Family:
+    """One family of the admissible set of a scene."""
 
-    centre: FloatArray
-    yaws: FloatArray
-    half_widths: FloatArray
+    axis: int
+    """Box axis across which the jaws close."""
+    kind: str
+    """``top`` or ``side``."""
+    sign: int
+    """Side families: +1 approaches along +j, -1 along -j (0 for ``top``)."""
+    yaw_axis: float
+    """Yaw of the box axis (world)."""
+    delta_max: float
+    tilt_max: float
+    """P (top) or T (side)."""
 
-
-def focus_modes(
-    box_centre: FloatArray, box_rotation: FloatArray, half_extents: FloatArray, jaw_depth_m: float
-) -> FocusModes:
-    """Modes from the fitted box: yaw and half-extent of its two most horizontal axes.
-
-    The height mean is the box centre's, raised where needed so that the palm
-    (``jaw_depth_m`` behind the pads) clears the box top by 40 % of the jaw depth.
-    """
-    rot = np.asarray(box_rotation, dtype=np.float64)
-    e = np.asarray(half_extents, dtype=np.float64)
-    tilt = np.abs(rot[2, :])
-    order = np.argsort(tilt, kind="stable")[:2]
-    yaws = np.array([math.atan2(rot[1, k], rot[0, k]) for k in order])
-    top = float(box_centre[2] + np.abs(rot[2, :]) @ e)
-    centre = np.array(box_centre, dtype=np.float64)
-    centre[2] = max(centre[2], top - 0.6 * jaw_depth_m)
-    return FocusModes(centre, yaws, e[order])
+    @property
+    def name(self) -> str:
+        """``top``, ``side+`` or ``side-`` with the axis, e.g. ``top/0``."""
+        tag = self.kind if self.kind == "top" else f"side{'+' if self.sign > 0 else '-'}"
+        return f"{tag}/{self.axis}"
 
 
-def _tn_logpdf(v: FloatArray, mean: FloatArray | float, sd: float, lo: float, hi: float) -> FloatArray:
-    z = (v - mean) / sd
-    mass = ndtr((hi - mean) / sd) - ndtr((lo - mean) / sd)
-    out: FloatArray = -0.5 * z * z - math.log(sd * math.sqrt(2 * math.pi)) - np.log(np.maximum(mass, 1e-300))
+def _g(t: FloatArray, kappa: float) -> FloatArray:
+    out: FloatArray = (1.0 - kappa) + kappa * 3.0 * (2.0 * t - 1.0) ** 2
     return out
 
 
-def _tn_sample(rng: np.random.Generator, mean: float, sd: float, lo: float, hi: float) -> float:
-    """Inverse-CDF draw from a truncated normal (one uniform per draw)."""
-    from scipy.special import ndtri
-
-    a, b = float(ndtr((lo - mean) / sd)), float(ndtr((hi - mean) / sd))
-    if b - a < 1e-12:
-        return float(np.clip(mean, lo, hi))
-    u = a + (b - a) * rng.random()
-    return float(np.clip(mean + sd * float(ndtri(u)), lo, hi))
-
-
-def _vm_pi_logpdf(yaw: FloatArray, centre: float, kappa: float) -> FloatArray:
-    out: FloatArray = kappa * np.cos(2 * (yaw - centre)) - math.log(math.pi * float(np.i0(kappa)))
+def _g_inverse_cdf(u: FloatArray, kappa: float) -> FloatArray:
+    """Inverse CDF of g on [0, 1] by bisection (G is strictly increasing)."""
+    lo = np.zeros_like(u)
+    hi = np.ones_like(u)
+    for _ in range(48):
+        mid = 0.5 * (lo + hi)
+        cdf = (1.0 - kappa) * mid + kappa * ((2.0 * mid - 1.0) ** 3 + 1.0) / 2.0
+        below = cdf < u
+        lo = np.where(below, mid, lo)
+        hi = np.where(below, hi, mid)
+    out: FloatArray = 0.5 * (lo + hi)
     return out
 
 
-def _wrap_half_pi(a: float) -> float:
-    return (a + math.pi / 2) % math.pi - math.pi / 2
+def focus_density(tau: FloatArray, p: ProposalConfig) -> FloatArray:
+    """f's density on tau (..., 6) relative to the uniform law (the family choice is shared)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    out = np.ones(tau.shape[:-1])
+    for i in FOCUSED:
+        out = out * _g(tau[..., i], p.focus_share)
+    return out
 
 
-def _width_mean(p: ProposalConfig, half_width: float) -> float:
-    return 2 * float(half_width) + p.width_clearance_m
+def weights_from_tau(tau: FloatArray, p: ProposalConfig) -> FloatArray:
+    """w = d rho / d nu at tau (closed form, module docstring); in (0, 1 / rho_mix]."""
+    out: FloatArray = 1.0 / (p.rho_mix + (1.0 - p.rho_mix) * focus_density(tau, p))
+    return out
 
 
-def log_rho(u: FloatArray, sup: Support) -> FloatArray:
-    """log rho(u): ``-log vol(U)`` inside U, ``-inf`` outside."""
-    inside = np.all((u >= sup.lo - 1e-12) & (u <= sup.hi + 1e-12), axis=-1)
-    return np.where(inside, -math.log(sup.volume()), -np.inf)
+class Admissible:
+    """The admissible set of one scene: its families and the map tau -> action."""
 
+    def __init__(
+        self,
+        box_centre: FloatArray,
+        box_rotation: FloatArray,
+        half_extents: FloatArray,
+        grip: GripperGeometry,
+        p: ProposalConfig,
+    ) -> None:
+        self.c = np.asarray(box_centre, dtype=np.float64)
+        self.rot = np.asarray(box_rotation, dtype=np.float64)
+        self.e = np.asarray(half_extents, dtype=np.float64)
+        self.grip = grip
+        self.p = p
+        self.palm_d, self.palm_y, self.palm_t = palm_geometry(grip)
+        vert = float(np.abs(self.rot[2, :]) @ self.e)
+        self.z_bottom = float(self.c[2]) - vert
+        self.z_top = float(self.c[2]) + vert
+        order = np.argsort(np.abs(self.rot[2, :]), kind="stable")[:2]
+        self.horizontal = (int(order[0]), int(order[1]))
+        fams: list[Family] = []
+        for k in self.horizontal:
+            ax = self.rot[:, k]
+            yaw_axis = math.atan2(float(ax[1]), float(ax[0]))
+            dmax = self._largest(p.yaw_tolerance_rad, lambda d, yk=yaw_axis: self._opening_ok(yk, d))
+            if dmax is None:
+                continue
+            ptop = self._largest(
+                p.topdown_pitch_max_rad, lambda q: self._height_bounds("top", q)[0] is not None
+            )
+            if ptop is not None:
+                fams.append(Family(k, "top", 0, yaw_axis, dmax, ptop))
+            for sign in (1, -1):
+                tmax = self._largest(
+                    p.side_tilt_max_rad,
+                    lambda t, kk=k, yk=yaw_axis, dm=dmax, sg=sign: self._side_ok(kk, yk, dm, sg, t),
+                )
+                if tmax is not None:
+                    fams.append(Family(k, "side", sign, yaw_axis, dmax, tmax))
+        self.families = fams
 
-def log_focus(u: FloatArray, modes: FocusModes, p: ProposalConfig, sup: Support) -> FloatArray:
-    """log f(u | x) of the focused component (on U)."""
-    u = np.atleast_2d(u)
-    c = modes.centre
-    base = (
-        _tn_logpdf(u[:, 0], c[0], p.sigma_xy_m, sup.lo[0], sup.hi[0])
-        + _tn_logpdf(u[:, 1], c[1], p.sigma_xy_m, sup.lo[1], sup.hi[1])
-        + _tn_logpdf(u[:, 2], c[2], p.sigma_z_m, sup.lo[2], sup.hi[2])
-        + _tn_logpdf(u[:, 4], 0.0, p.sigma_pitch_rad, sup.lo[4], sup.hi[4])
-    )
-    per_mode = []
-    for yaw_k, e_k in zip(modes.yaws, modes.half_widths, strict=True):
-        per_mode.append(
-            math.log(0.5)
-            + _vm_pi_logpdf(u[:, 3], float(yaw_k), p.yaw_kappa)
-            + _tn_logpdf(u[:, 5], _width_mean(p, e_k), p.sigma_width_m, sup.lo[5], sup.hi[5])
+    # -- bounds ------------------------------------------------------------
+
+    @staticmethod
+    def _largest(limit: float, ok: object) -> float | None:
+        """The largest grid value v in [0, limit] with ok(u) for every grid u <= v (None if not ok(0))."""
+        assert callable(ok)
+        best = None
+        for v in np.linspace(0.0, limit, _GRID):
+            if not (ok(float(v)) and ok(-float(v))):
+                break
+            best = float(v)
+        return best
+
+    def _frame(self, yaw: float) -> tuple[FloatArray, FloatArray, float, float]:
+        """Closing axis x, pad-width axis j (both horizontal), the box's half-widths along them."""
+        x = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        j = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+        return x, j, float(np.abs(x @ self.rot) @ self.e), float(np.abs(j @ self.rot) @ self.e)
+
+    def _opening_ok(self, yaw_axis: float, delta: float) -> bool:
+        _, _, hx, _ = self._frame(yaw_axis + delta)
+        return 2 * hx + self.p.clearance_min_m <= self.grip.max_opening_m
+
+    def _face(self, family_axis: int, delta: float) -> float:
+        """Half-extent of the pad-centre offset along the pad width (inside the box face)."""
+        k = family_axis
+        other = self.horizontal[1] if k == self.horizontal[0] else self.horizontal[0]
+        e_other = float(self.e[other])
+        face = e_other * math.cos(delta) - float(self.e[k]) * abs(math.sin(delta))
+        return max(0.0, face - self.p.face_margin_m)
+
+    def _height_bounds(self, kind: str, pitch_or_tilt: float) -> tuple[float | None, float]:
+        """[lo, hi] of the pad-centre height, or (None, hi) when empty."""
+        g, p = self.grip, self.p
+        hi = self.z_top - p.height_margin_m
+        lo = self.z_bottom + p.height_margin_m
+        if kind == "top":
+            q = abs(pitch_or_tilt)
+            pad_low = g.pad_half_height_m * math.cos(q) + g.pad_half_width_m * math.sin(q)
+            palm_half_z = self.palm_y * math.sin(q) + self.palm_t * math.cos(q)
+            lo = max(
+                lo,
+                p.table_clearance_m + pad_low,
+                self.z_top + p.palm_clearance_m + palm_half_z - self.palm_d * math.cos(q),
+            )
+        else:
+            t = abs(pitch_or_tilt)
+            pad_low = g.pad_half_height_m * math.sin(t) + g.pad_half_width_m * math.cos(t)
+            palm_low = self.palm_y * math.cos(t) + self.palm_t * math.sin(t) - self.palm_d * math.sin(t)
+            lo = max(lo, p.table_clearance_m + pad_low, p.table_clearance_m + palm_low)
+        return (lo if lo <= hi else None), hi
+
+    def _side_s_bounds(self, family: Family, delta: float, t: float) -> tuple[float, float] | None:
+        """Bounds of sign * s for a side family: on the face, palm beside the box."""
+        _, _, _, hj = self._frame(family.yaw_axis + delta)
+        face = self._face(family.axis, delta)
+        s_hi = (
+            self.palm_d * math.cos(t)
+            - self.palm_y * math.sin(t)
+            - self.palm_t * math.cos(t)
+            - hj
+            - self.p.palm_clearance_m
         )
-    out: FloatArray = base + np.logaddexp(per_mode[0], per_mode[1])
-    return out
+        hi = min(face, s_hi)
+        return (-face, hi) if hi >= -face else None
+
+    def _side_ok(self, axis: int, yaw_axis: float, delta_max: float, sign: int, t: float) -> bool:
+        if t < 0:
+            return True
+        if self._height_bounds("side", t)[0] is None:
+            return False
+        fam = Family(axis, "side", sign, yaw_axis, delta_max, 0.0)
+        return all(
+            self._side_s_bounds(fam, float(d), t) is not None for d in np.linspace(-delta_max, delta_max, 5)
+        )
+
+    # -- the map -----------------------------------------------------------
+
+    def action(self, family: Family, tau: FloatArray) -> FloatArray:
+        """The action (7,) of Eq. action for ``tau`` in [0, 1]^6 (module docstring)."""
+        p, g = self.p, self.grip
+        tau = np.clip(np.asarray(tau, dtype=np.float64), 0.0, 1.0)
+        delta = family.delta_max * (2 * tau[0] - 1)
+        yaw = family.yaw_axis + delta
+        x, j, hx, _ = self._frame(yaw)
+        if family.kind == "top":
+            pitch = family.tilt_max * (2 * tau[1] - 1)
+            t_or_p = pitch
+        else:
+            t_or_p = family.tilt_max * tau[1]
+            pitch = family.sign * (math.pi / 2 - t_or_p)
+        approach = math.sin(pitch) * j - math.cos(pitch) * np.array([0.0, 0.0, 1.0])
+        c_hi = min(p.clearance_max_m, g.max_opening_m - 2 * hx)
+        clear = p.clearance_min_m + (c_hi - p.clearance_min_m) * tau[2]
+        width = 2 * hx + clear
+        x_off = 0.5 * (clear - p.clearance_min_m) * (2 * tau[3] - 1)
+        if family.kind == "top":
+            face = self._face(family.axis, delta)
+            s = face * (2 * tau[4] - 1)
+        else:
+            bounds = self._side_s_bounds(family, delta, t_or_p)
+            assert bounds is not None, "side family bounds checked at construction"
+            s = family.sign * (bounds[0] + (bounds[1] - bounds[0]) * tau[4])
+        lo, hi = self._height_bounds(family.kind, t_or_p)
+        assert lo is not None, "height bounds checked at construction"
+        h = lo + (hi - lo) * tau[5]
+        centre = np.array([self.c[0], self.c[1], 0.0]) + x_off * x + s * j + np.array([0.0, 0.0, h])
+        if not (-math.pi / 2 <= math.atan2(x[1], x[0]) < math.pi / 2):
+            x = -x
+        rot = np.column_stack([x, np.cross(approach, x), approach])
+        r = Rotation.from_matrix(rot).as_rotvec()
+        return np.concatenate([centre, r, [width]])
 
 
-def log_nu(u: FloatArray, modes: FocusModes, p: ProposalConfig, sup: Support) -> FloatArray:
-    """log nu(u | x) = log(rho_mix rho + (1 - rho_mix) f)."""
-    lr = log_rho(u, sup)
-    lf = log_focus(u, modes, p, sup)
-    with np.errstate(divide="ignore"):
-        a = math.log(p.rho_mix) + lr if p.rho_mix > 0 else np.full_like(lr, -np.inf)
-        b = math.log(1 - p.rho_mix) + lf if p.rho_mix < 1 else np.full_like(lf, -np.inf)
-    out: FloatArray = np.logaddexp(a, b)
-    return out
+@dataclass(frozen=True)
+class Draws:
+    """Candidates of one scene: actions (n, 7), w (n,), tau (n, 6), family index (n,), from rho (n,)."""
+
+    actions: FloatArray
+    weight: FloatArray
+    tau: FloatArray
+    family: npt.NDArray[np.int64]
+    from_rho: npt.NDArray[np.bool_]
 
 
-def sample_nu(
-    rng: np.random.Generator, n: int, modes: FocusModes, p: ProposalConfig, sup: Support
-) -> FloatArray:
-    """n draws of u from nu(. | x) (in order: mixture choice, then each coordinate)."""
-    out = np.empty((n, 6))
-    c = modes.centre
+def _draw(rng: np.random.Generator, n: int, adm: Admissible, rho_only: bool) -> Draws:
+    """n draws; per draw, in order: the mixture uniform (nu only), the family, six uniforms."""
+    if not adm.families:
+        raise ProposalError("the fitted box admits no grasp of this gripper (every family is empty)")
+    p = adm.p
+    tau = np.empty((n, 6))
+    fam = np.empty(n, dtype=np.int64)
+    from_rho = np.ones(n, dtype=bool)
     for i in range(n):
-        if rng.random() < p.rho_mix:
-            out[i] = sup.lo + (sup.hi - sup.lo) * rng.random(6)
-            continue
-        k = int(rng.random() < 0.5)
-        yaw = _wrap_half_pi(float(modes.yaws[k]) + 0.5 * float(rng.vonmises(0.0, p.yaw_kappa)))
-        out[i] = [
-            _tn_sample(rng, float(c[0]), p.sigma_xy_m, sup.lo[0], sup.hi[0]),
-            _tn_sample(rng, float(c[1]), p.sigma_xy_m, sup.lo[1], sup.hi[1]),
-            _tn_sample(rng, float(c[2]), p.sigma_z_m, sup.lo[2], sup.hi[2]),
-            yaw,
-            _tn_sample(rng, 0.0, p.sigma_pitch_rad, sup.lo[4], sup.hi[4]),
-            _tn_sample(
-                rng, _width_mean(p, float(modes.half_widths[k])), p.sigma_width_m, sup.lo[5], sup.hi[5]
-            ),
-        ]
-    return out
+        if not rho_only:
+            from_rho[i] = rng.random() < p.rho_mix
+        fam[i] = int(rng.integers(len(adm.families)))
+        u = rng.random(6)
+        if not from_rho[i]:
+            idx = list(FOCUSED)
+            u[idx] = _g_inverse_cdf(u[idx], p.focus_share)
+        tau[i] = u
+    actions = np.stack([adm.action(adm.families[int(f)], t) for f, t in zip(fam, tau, strict=True)])
+    w = np.ones(n) if rho_only else weights_from_tau(tau, p)
+    return Draws(actions.reshape(n, 7), w, tau, fam, from_rho)
 
 
-def weights(u: FloatArray, modes: FocusModes, p: ProposalConfig, sup: Support) -> FloatArray:
-    """w = d rho / d nu at each u (0 outside U)."""
-    out: FloatArray = np.exp(log_rho(u, sup) - log_nu(u, modes, p, sup))
-    return out
+def sample_nu(rng: np.random.Generator, n: int, adm: Admissible) -> Draws:
+    """n candidates from nu with their weights w = d rho / d nu."""
+    return _draw(rng, n, adm, rho_only=False)
+
+
+def sample_rho(rng: np.random.Generator, n: int, adm: Admissible) -> Draws:
+    """n candidates from rho (weights 1)."""
+    return _draw(rng, n, adm, rho_only=True)
+
+
+def admissible_from_box(box: dict[str, object], grip: GripperGeometry, p: ProposalConfig) -> Admissible:
+    """The admissible set of a scene from ``wrench.fit_obb``'s box."""
+    return Admissible(
+        np.asarray(box["center"], dtype=np.float64),
+        np.asarray(box["rotation"], dtype=np.float64),
+        np.asarray(box["half_extents"], dtype=np.float64),
+        grip,
+        p,
+    )

@@ -4,8 +4,13 @@ Tables (printed, and written to ``DIR/report/report.json``):
 
 * per object: scenes, candidates, executability rate, base success rate over
   all candidates and over the executable ones;
+* the corpus summary: executability of nu's candidates, the base rate of the
+  executable ones, the share with both jaws on the object, the effective
+  sample size of w as a fraction of the pairs (``(sum w)^2 / (n sum w^2)``,
+  over all pairs and per scene), instability-flagged rollouts and redrawn drops;
 * analytic tier vs simulator over the executable grasps (the table of the
-  paper's two-tier section): analytic success rate (the wrench crate's success
+  paper's two-tier section, printed beside the paper's numbers
+  :data:`PAPER_TWO_TIER`): analytic success rate (the wrench crate's success
   call on the fitted box), simulator success rate, agreement, analytic
   false-positive rate (the share of analytic successes that fail in the
   simulator), and the Pearson correlation of the quasi-static slip estimate
@@ -26,6 +31,68 @@ import numpy.typing as npt
 
 from obsim.config import FOLD_NAMES
 from obsim.dataset import load_fold, load_manifest
+
+PAPER_TWO_TIER = {
+    "analytic_success_rate": 0.68,
+    "simulator_success_rate": 0.25,
+    "agreement": 0.42,
+    "analytic_false_positive_rate": 0.74,
+    "slip_correlation": -0.02,
+}
+"""The paper's two-tier numbers (section "A Two-Tier Physics Stack", 320 matched grasps)."""
+
+REPORT_KEYS = (
+    "object_id",
+    "success",
+    "executable",
+    "analytic_success",
+    "analytic_slip",
+    "analytic_miss",
+    "slip",
+    "weight",
+    "unstable",
+    "jaws_on_object",
+    "pads_closed_on_object",
+    "settle_redraws",
+)
+
+
+def ess_fraction(w: npt.NDArray[Any]) -> float | None:
+    """Kish's effective sample size of weights as a fraction of their number."""
+    w = np.asarray(w, dtype=np.float64).ravel()
+    if w.size == 0 or not (w**2).sum() > 0:
+        return None
+    return float(w.sum() ** 2 / (w.size * (w**2).sum()))
+
+
+def corpus_summary(data: dict[str, npt.NDArray[Any]]) -> dict[str, Any]:
+    """Executability, base rate, jaws on the object, ESS of w, instability and redraws."""
+    ex = data["executable"].astype(bool)
+    succ = data["success"].astype(bool)
+    w = data["weight"].astype(np.float64)
+    per_scene = [ess_fraction(row) for row in w]
+    n_ex = int(ex.sum())
+    return {
+        "scenes": int(ex.shape[0]),
+        "candidates": int(ex.size),
+        "executable_rate": float(ex.mean()) if ex.size else None,
+        "success_rate_executable": float(succ[ex].mean()) if n_ex else None,
+        "jaws_on_object_rate_executable": float(data["jaws_on_object"][ex].mean()) if n_ex else None,
+        "pads_closed_on_object_rate_executable": float(data["pads_closed_on_object"][ex].mean())
+        if n_ex
+        else None,
+        "analytic_miss_rate_executable": float(data["analytic_miss"][ex].astype(bool).mean())
+        if n_ex
+        else None,
+        "ess_fraction": ess_fraction(w),
+        "ess_fraction_per_scene_mean": float(np.mean([v for v in per_scene if v is not None]))
+        if any(v is not None for v in per_scene)
+        else None,
+        "unstable_rollouts": int(data["unstable"][ex].sum()),
+        "unstable_rate_executable": float(data["unstable"][ex].mean()) if n_ex else None,
+        "redrawn_scenes": int((data["settle_redraws"] > 0).sum()),
+        "redraws": int(data["settle_redraws"].sum()),
+    }
 
 
 def _pearson(a: npt.NDArray[Any], b: npt.NDArray[Any]) -> float | None:
@@ -119,12 +186,16 @@ def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
     d = Path(directory)
     manifest = load_manifest(d)
     names = [o["name"] for o in manifest["objects"]]
-    keys = ("object_id", "success", "executable", "analytic_success", "analytic_slip", "slip")
+    keys = REPORT_KEYS
     parts = [load_fold(d, f, keys) for f, info in manifest["folds"].items() if info["scenes"] > 0]
     data = {k: np.concatenate([p[k] for p in parts]) for k in keys}
     per_object = per_object_table(data, names)
     table = two_tier_table(data)
+    summary = corpus_summary(data)
     print(f"dataset {d}: {len(data['object_id'])} scenes, corpus {manifest['corpus']}", file=stream)
+    print("\ncorpus", file=stream)
+    for k, v in summary.items():
+        print(f"  {k:<34}{_fmt(v)}", file=stream)
     print("\nper-object base rates", file=stream)
     print(f"{'object':<22}{'scenes':>7}{'cands':>7}{'exec':>8}{'success':>9}{'succ|exec':>11}", file=stream)
     for r in per_object:
@@ -134,13 +205,20 @@ def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
             file=stream,
         )
     print("\nanalytic tier vs simulator (executable grasps)", file=stream)
+    print(f"  {'':<30}{'here':>8}{'paper':>8}", file=stream)
     for k, v in table.items():
-        print(f"  {k:<30}{_fmt(v)}", file=stream)
+        print(f"  {k:<30}{_fmt(v):>8}{_fmt(PAPER_TWO_TIER.get(k)):>8}", file=stream)
     first = next(f for f in FOLD_NAMES if manifest["folds"].get(f, {}).get("scenes", 0) > 0)
     views = load_fold(d, first, ("rgb", "depth"))
     sheet = d / "report" / "contact_sheet.png"
     contact_sheet(views["rgb"], views["depth"], sheet)
-    result = {"per_object": per_object, "two_tier": table, "contact_sheet": str(sheet.relative_to(d))}
+    result = {
+        "corpus": summary,
+        "per_object": per_object,
+        "two_tier": table,
+        "two_tier_paper": PAPER_TWO_TIER,
+        "contact_sheet": str(sheet.relative_to(d)),
+    }
     (d / "report" / "report.json").write_text(json.dumps(result, indent=1) + "\n")
     print(f"\ncontact sheet: {sheet}", file=stream)
     return result

@@ -5,9 +5,13 @@ Protocol (section "A Two-Tier Physics Stack"), with the defaults of
 action with the jaws open to ``w``; the jaws close for ``close_steps`` (300)
 steps of ``timestep_s`` (2 ms), contacts settle for ``settle_steps`` (100), the
 palm lifts ``lift_height_m`` (0.12 m) along world ``+z`` at ``lift_speed_m_s``
-(0.15 m/s) and holds for ``hold_steps`` (400). Success: at the end of the hold
-the object's origin is at least ``success_height_m`` (0.05 m) above its settled
-height and both pads still touch it. Slip: the realised drop of the object
+(0.15 m/s) and holds for ``hold_steps`` (400). Success (the paper's rule): at
+the end of the hold the object's origin is at least ``success_height_m``
+(0.05 m) above its settled height. Recorded beside it: whether both pads
+touch the object once the jaws have closed and settled (``jaws_on_object``),
+and whether MuJoCo flagged the rollout as unstable (``unstable``: a warning
+such as bad accelerations and the automatic reset they trigger, or a
+non-finite state; :meth:`obsim.scene.SceneModel.unstable`). Slip: the realised drop of the object
 relative to the palm during the hold, ``max(0, dz_start - dz_end)`` with
 ``dz = z_object - z_palm``, in metres.
 
@@ -41,6 +45,13 @@ class RolloutResult:
     slip_m: float
     lift_m: float
     """Object height gain at the end of the hold (0 when not executable)."""
+    jaws_on_object: bool = False
+    """At the pre-grasp pose the object lies between the jaws: each pad's face, swept along the
+    closing axis, meets the true hull within the opening (:meth:`GraspExecutor.jaws_on_object`)."""
+    pads_closed_on_object: bool = False
+    """Both pads touch the object once the jaws have closed and settled (False when not executable)."""
+    unstable: bool = False
+    """MuJoCo flagged the rollout (warnings or a non-finite state)."""
 
 
 class GraspExecutor:
@@ -114,12 +125,15 @@ class GraspExecutor:
         s = self.scene
         m, d = s.model, s.data
         r = s.cfg.rollout
+        jaws = self.jaws_on_object(object_qpos, action)
         rot = self._place(object_qpos, action)
         z_obj0 = float(object_qpos[2])
         obj_z = s.obj_qpos.start + 2
         for a in self.finger_act:
             d.ctrl[a] = 0.0
         mujoco.mj_step(m, d, nstep=r.close_steps + r.settle_steps)
+        mujoco.mj_forward(m, d)
+        closed_on = self._pads_touch()
         lift_steps = round(r.lift_height_m / r.lift_speed_m_s / r.timestep_s)
         up_gripper = rot.T @ np.array([0.0, 0.0, 1.0])
         for k in range(1, lift_steps + 1):
@@ -132,6 +146,50 @@ class GraspExecutor:
         mujoco.mj_forward(m, d)
         dz_end = float(d.qpos[obj_z]) - float(d.xpos[self.palm_body][2])
         lift = float(d.qpos[obj_z]) - z_obj0
-        held = self._pads_touch()
-        success = bool(lift >= r.success_height_m and held)
-        return RolloutResult(True, success, max(0.0, dz_start - dz_end), lift)
+        unstable = s.unstable()
+        if not np.isfinite(lift):
+            lift = 0.0
+        success = bool(lift >= r.success_height_m) and not unstable
+        slip = max(0.0, dz_start - dz_end) if np.isfinite(dz_start - dz_end) else 0.0
+        return RolloutResult(True, success, slip, lift, jaws, closed_on, unstable)
+
+    def jaws_on_object(self, object_qpos: FloatArray, action: FloatArray) -> bool:
+        """Whether, at the pre-grasp pose, the object lies between the jaws: for each pad, a ray
+        along the closing axis (towards the other pad) from at least one point of a 3 x 3 grid over
+        the pad face meets one of the object's collision geoms within the opening plus a pad."""
+        s = self.scene
+        rot = self._place(object_qpos, action)
+        m, d = s.model, s.data
+        groups = np.zeros(6, dtype=np.uint8)
+        groups[0] = 1  # the true hull (group 0) only: not the table (1) or the gripper (2)
+        reach = float(action[6]) + 2 * s.grip.finger_thickness_m
+        geom = np.zeros(1, dtype=np.int32)
+        hw, hh = s.grip.pad_half_width_m, s.grip.pad_half_height_m
+        grid = [(u * hw, v * hh) for u in (-1.0, 0.0, 1.0) for v in (-1.0, 0.0, 1.0)]
+        for pad, sign in zip(self.pads, (1.0, -1.0), strict=True):
+            direction = sign * rot[:, 0]
+            hit = False
+            for gy, gz in grid:
+                start = d.geom_xpos[pad] + gy * rot[:, 1] + gz * rot[:, 2]
+                dist = mujoco.mj_ray(m, d, start, direction, groups, 1, -1, geom)
+                if 0 <= dist <= reach and int(geom[0]) in self.object_geoms:
+                    hit = True
+                    break
+            if not hit:
+                return False
+        return True
+
+    def close_jaws(self, object_qpos: FloatArray, action: FloatArray) -> tuple[bool, bool, bool]:
+        """Executability, :meth:`jaws_on_object`, and whether both pads touch the object after the
+        jaws close and settle (no lift): the cheap part of :meth:`rollout`."""
+        if not self.executable(object_qpos, action):
+            return False, False, False
+        jaws = self.jaws_on_object(object_qpos, action)
+        s = self.scene
+        r = s.cfg.rollout
+        self._place(object_qpos, action)
+        for a in self.finger_act:
+            s.data.ctrl[a] = 0.0
+        mujoco.mj_step(s.model, s.data, nstep=r.close_steps + r.settle_steps)
+        mujoco.mj_forward(s.model, s.data)
+        return True, jaws, self._pads_touch()

@@ -5,11 +5,14 @@ reused for every scene of that object: the sampled mass, friction and centre
 of mass are written into the compiled model before each scene
 (:meth:`SceneModel.set_physics`), so no scene depends on the ones before it.
 
-Scene prior (section "Corpus"): :func:`sample_physics` draws
+Scene prior (section "Corpus"): :func:`obsim.physics.sample_physics` draws
 ``log mu_f ~ N(log 0.8, 0.3^2)``, ``log m ~ N(log 0.25, 0.5^2)`` and a centre
-of mass uniform in ``com_fraction`` times the object's half-extents;
-:meth:`SceneModel.drop_and_settle` drops the object with a random yaw, a small
-random tilt and a random position onto the plane and steps until it rests.
+of mass inside the hull; :func:`obsim.physics.apply_physics` (the one owner of
+the physics writes, through :meth:`SceneModel.set_physics`) writes them and
+calls ``mj_setConst``. :meth:`SceneModel.drop_and_settle` drops the object
+with a random yaw, a small random tilt and a random position onto the plane
+and steps until it rests; it reports whether it settled and whether MuJoCo
+flagged the simulation as unstable (:meth:`SceneModel.unstable`).
 :meth:`SceneModel.state` fits the oriented bounding box to the true hull with
 the wrench crate (``outcome_bottleneck.wrench.fit_obb``) and returns the 14-D
 state of Eq. state ``(t, r, log e, log mu_f, log m, c)``, ``c`` in the box frame
@@ -24,7 +27,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import mujoco
@@ -35,27 +37,11 @@ from scipy.spatial.transform import Rotation
 from obsim.config import GripperGeometry, SimConfig
 from obsim.gripper import gripper_mjcf
 from obsim.objects import ObjectSpec, quat_to_matrix
+from obsim.physics import ObjectBody, Physics, apply_physics, sample_physics
+
+__all__ = ["Physics", "SceneModel", "build_mjcf", "camera_intrinsics", "camera_poses", "sample_physics"]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Physics:
-    """Sampled physical parameters of one scene."""
-
-    friction: float
-    mass_kg: float
-    com_offset_m: tuple[float, float, float]
-    """Centre of mass minus the hull's box centre, object frame."""
-
-
-def sample_physics(cfg: SimConfig, spec: ObjectSpec, rng: np.random.Generator) -> Physics:
-    """Draws friction, mass and centre of mass from the scene prior."""
-    s = cfg.scene
-    friction = math.exp(s.log_friction_mean + s.log_friction_std * rng.standard_normal())
-    mass = math.exp(s.log_mass_mean + s.log_mass_std * rng.standard_normal())
-    offset = rng.uniform(-1.0, 1.0, 3) * s.com_fraction * spec.half_extents()
-    return Physics(friction, mass, (float(offset[0]), float(offset[1]), float(offset[2])))
 
 
 def _arr(v: Any) -> str:
@@ -160,7 +146,7 @@ def build_mjcf(spec: ObjectSpec, cfg: SimConfig, grip: GripperGeometry) -> tuple
            diffuse="0.5 0.5 0.5"/>
     <geom name="table" type="plane" size="1 1 0.05" material="table_material" group="1"/>
     {"".join(cameras)}
-    <body name="object" pos="0 0 0.5">
+    <body name="object" pos="0 0 0.5" simple="false">
       <freejoint name="object_free"/>
       <inertial pos="{_arr(spec.centre())}" mass="0.25" diaginertia="{_arr(0.25 * np.array(inertia))}"/>
       {"".join(geoms)}
@@ -198,20 +184,28 @@ class SceneModel:
         self.obj_qpos = slice(int(qadr), int(qadr) + 7)
         vadr = m.jnt_dofadr[m.joint("object_free").id]
         self.obj_qvel = slice(int(vadr), int(vadr) + 6)
-        self._inertia_per_kg = m.body_inertia[self.object_body].copy() / m.body_mass[self.object_body]
         self._centre = spec.centre()
+        self.object = ObjectBody(
+            self.object_body,
+            self.object_geoms,
+            self._centre,
+            m.body_inertia[self.object_body].copy() / m.body_mass[self.object_body],
+        )
         self._renderer: mujoco.Renderer | None = None
 
     # -- physics -----------------------------------------------------------
 
     def set_physics(self, phys: Physics) -> None:
-        """Writes the scene's mass, inertia, centre of mass and friction into the model."""
-        m = self.model
-        b = self.object_body
-        m.body_mass[b] = phys.mass_kg
-        m.body_inertia[b] = self._inertia_per_kg * phys.mass_kg
-        m.body_ipos[b] = self._centre + np.asarray(phys.com_offset_m)
-        m.geom_friction[self.object_geoms, 0] = phys.friction
+        """Writes the scene's physics through :func:`obsim.physics.apply_physics` (mj_setConst included)."""
+        apply_physics(self.model, self.data, self.object, phys, self.cfg.scene)
+
+    def unstable(self) -> bool:
+        """Whether MuJoCo flagged the run since the last reset: any warning counter (bad qacc and the
+        automatic reset it triggers, full contact or constraint buffers, ...) or a non-finite state."""
+        d = self.data
+        if any(int(d.warning[i].number) > 0 for i in range(len(d.warning))):
+            return True
+        return not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
 
     def park_gripper(self) -> None:
         """Moves the gripper out of the scene (above every camera's view), jaws open."""
@@ -220,13 +214,15 @@ class SceneModel:
         self.model.body_pos[self.base_body] = PARK_POS
         self.model.body_quat[self.base_body] = (1.0, 0.0, 0.0, 0.0)
 
-    def drop_and_settle(self, rng: np.random.Generator) -> tuple[FloatArray, int]:
+    def drop_and_settle(self, rng: np.random.Generator) -> tuple[FloatArray, int, bool]:
         """Drops the object (random yaw, tilt, position) and steps until it rests.
 
-        Returns the settled ``qpos`` of the object's free joint (7) and the number
-        of steps taken. At rest: linear speed below ``settle_speed_tol`` and
-        angular speed below 10 x that for 25 consecutive steps (after at least
-        50 steps), or ``settle_max_steps``. While settling the free joint is
+        Returns the settled ``qpos`` of the object's free joint (7), the number
+        of steps taken and whether the drop is usable: it came to rest within
+        ``settle_max_steps`` and MuJoCo raised no instability. At rest: linear
+        speed below ``settle_speed_tol`` and angular speed below 10 x that for
+        25 consecutive steps (after at least 50 steps), or ``settle_max_steps``.
+        While settling the free joint is
         damped (see below) so that rocking and rim-spinning die out.
         """
         s = self.cfg.scene
@@ -253,6 +249,7 @@ class SceneModel:
         m.dof_damping[dofs[3:]] = 0.01
         calm = 0
         steps = 0
+        rested = False
         while steps < s.settle_max_steps:
             mujoco.mj_step(m, d)
             steps += 1
@@ -264,11 +261,12 @@ class SceneModel:
             ):
                 calm += 1
                 if calm >= 25:
+                    rested = True
                     break
             else:
                 calm = 0
         m.dof_damping[dofs] = 0.0
-        return d.qpos[self.obj_qpos].copy(), steps
+        return d.qpos[self.obj_qpos].copy(), steps, rested and not self.unstable()
 
     def _open_jaws_now(self, half_opening: float) -> None:
         m, d = self.model, self.data

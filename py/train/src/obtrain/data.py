@@ -40,6 +40,9 @@ import numpy.typing as npt
 import torch
 
 FOLDS = ("train", "val", "cal", "test")
+CORPUS_VERSION = 2
+"""The MuJoCo corpus version this reader accepts (obsim.generate.CORPUS_VERSION; synthetic sets have none)."""
+
 LABEL_KEYS = ("state", "actions", "success", "slip", "margin", "executable", "weight")
 
 
@@ -240,5 +243,10 @@ def load_dataset(root: Path, folds: tuple[str, ...] = FOLDS) -> Dataset:
         raise DatasetError(f"{mpath}: invalid JSON ({exc})") from exc
     if not isinstance(manifest, dict):
         raise DatasetError(f"{mpath}: expected a JSON object")
+    if "simulator" in manifest and manifest.get("corpus_version", 1) != CORPUS_VERSION:
+        raise DatasetError(
+            f"{mpath}: corpus_version {manifest.get('corpus_version', 1)}, obtrain reads {CORPUS_VERSION} "
+            "(the corpus changed meaning: centre of mass, rho/nu and labels; docs/dataset.md); regenerate it"
+        )
     loaded = {name: read_fold(root, name) for name in folds}
     return Dataset(root=root, manifest=manifest, manifest_hash=hashlib.sha256(raw).hexdigest(), folds=loaded)

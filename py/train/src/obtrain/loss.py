@@ -8,8 +8,11 @@ Per minibatch of B scenes with N_a candidates each:
   the marginal estimator D^marg = -log (1/K) sum_k p_j(y | z_k, a)
   (Prop. marginal), or the posterior estimator (1/K) sum_k -log p_j (variant).
 - D_j is the self-normalised importance-weighted mean over the batch's
-  executable pairs, weights w ∝ d rho / d nu normalised to sum to one in the
-  batch (non-executable pairs carry weight zero).
+  executable pairs: within each scene the weights w = d rho / d nu of its
+  executable pairs are normalised to sum to one (Algorithm 1's per-scene
+  estimate of the rho-risk of that scene), and the scenes that hold an
+  executable pair are averaged with equal weight (:func:`scene_weights`;
+  non-executable pairs carry weight zero).
 - R is the mean over the batch of Eq. klclosed; w_R = min(1, e / E_R).
 - beta multiplies the distortion (named regression ``beta_multiplies_distortion``).
 
@@ -79,14 +82,30 @@ class LossTerms:
     rate: torch.Tensor
 
 
+def scene_weights(weight: torch.Tensor, executable: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-scene self-normalised d rho / d nu: (B, N_a) weights summing to one over each scene's
+    executable pairs (zero rows for scenes without one), and the number of scenes that hold one.
+
+    Divide the first by the (all-reduced) count to get pair weights that sum to one over the batch.
+    """
+    w = torch.where(executable, weight.to(torch.float32), torch.zeros_like(weight, dtype=torch.float32))
+    total = w.sum(dim=-1, keepdim=True)
+    has = total > 0
+    out = torch.where(has, w / torch.where(has, total, torch.ones_like(total)), torch.zeros_like(w))
+    return out, has.sum()
+
+
 def pair_weights(
     weight: torch.Tensor, executable: torch.Tensor, weight_total: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """Self-normalised d rho / d nu over the batch's executable pairs (sum to one)."""
-    w = torch.where(executable, weight.to(torch.float32), torch.zeros_like(weight, dtype=torch.float32))
-    total = w.sum() if weight_total is None else weight_total
+    """Per-scene self-normalised d rho / d nu (:func:`scene_weights`), scenes averaged: sums to one.
+
+    ``weight_total``: the number of scenes with an executable pair over all processes (data
+    parallel); default this batch's."""
+    w, n_scenes = scene_weights(weight, executable)
+    total = n_scenes.to(torch.float32) if weight_total is None else weight_total
     if not bool(total > 0):
-        raise ValueError("the batch holds no executable pair with positive weight")
+        raise ValueError("the batch holds no scene with an executable pair of positive weight")
     return w / total
 
 

@@ -168,7 +168,7 @@ class PerturbedScene:
     def configure(self, x: F64) -> tuple[F64, Any]:
         """Object ``qpos`` and physics realising the perturbable coordinates of ``x`` (written
         into the model); the realised state's deviation from ``x`` updates ``state_error_max``."""
-        from obsim.scene import Physics
+        from obsim.physics import Physics
 
         c0 = self.x0[:3]
         r_box = Rotation.from_rotvec(x[3:6]).as_matrix()
@@ -198,17 +198,9 @@ class PerturbedScene:
         return np.asarray(out, dtype=np.float64)
 
     def diverged(self) -> bool:
-        """Whether MuJoCo flagged the last rollout unstable (bad qpos/qvel/qacc: it then resets the
-        state and goes on, so the rollout's outcome is not the physics' answer)."""
-        import mujoco
-
-        w = self.sm.data.warning
-        bad = (
-            mujoco.mjtWarning.mjWARN_BADQPOS,
-            mujoco.mjtWarning.mjWARN_BADQVEL,
-            mujoco.mjtWarning.mjWARN_BADQACC,
-        )
-        return any(int(w[int(k)].number) > 0 for k in bad)
+        """Whether MuJoCo flagged the last rollout unstable (:meth:`obsim.scene.SceneModel.unstable`:
+        it then resets the state and goes on, so the rollout's outcome is not the physics' answer)."""
+        return bool(self.sm.unstable())
 
     def close(self) -> None:
         self.sm.set_physics(self.s.physics)
