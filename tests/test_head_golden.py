@@ -21,7 +21,9 @@ from obtrain.export import load_head_bundle
 from obtrain.head import OutcomeHead
 
 VECTORS = Path(__file__).resolve().parent / "vectors" / "head"
-CASES = ["d16-default", "d32-default", "d64-default", "d32-layers"]
+CASES = ["d16-default", "d32-default", "d64-default", "d32-layers", "d32-rot6d"]
+#: The cases committed before head.json had ``action_features`` (read as axis_angle).
+AXIS_ANGLE_CASES = CASES[:4]
 TOL = 1e-5
 
 
@@ -73,6 +75,53 @@ def test_mixture_s_v_match_torch_given_the_same_samples(case: str) -> None:
         s, v = success_moments(logits, dim=0)
     assert np.abs(mix.s - s.numpy()).max() <= TOL
     assert np.abs(mix.v - v.numpy()).max() <= TOL
+
+
+def _near_cut_actions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Actions whose rotations are top-down grasps at angle pi or just below, both representatives."""
+    yaw = rng.uniform(-np.pi / 2, np.pi / 2, n)
+    axis = np.stack([np.cos(yaw / 2), np.sin(yaw / 2), rng.standard_normal(n) * 1e-3], axis=1)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.pi - np.abs(rng.standard_normal(n)) * 1e-3 * (rng.random(n) < 0.5)
+    sign = np.where(rng.random(n) < 0.5, 1.0, -1.0)
+    a = rng.standard_normal((n, 7)) * 0.2
+    a[:, 3:6] = (sign * angle)[:, None] * axis
+    return a.astype(np.float32)
+
+
+def test_rot6d_bindings_match_torch_at_the_branch_cut() -> None:
+    bundle = VECTORS / "d32-rot6d"
+    head = ob.Head.load(bundle)
+    model = torch_head(bundle)
+    assert model.config.action_features == "rot6d" and model.action_mean.shape == (10,)
+    rng = np.random.default_rng(5)
+    z = (rng.standard_normal((7, head.latent_dim)) * 1.5).astype(np.float32)
+    a = np.concatenate([_near_cut_actions(rng, 16), (rng.standard_normal((4, 7)) * 1e-4).astype(np.float32)])
+    a[-1, 3:6] = 0.0  # the series branch at angle 0
+    with torch.no_grad():
+        ref = model.cross(torch.from_numpy(z), torch.from_numpy(a)).numpy()
+    assert np.abs(head.forward(z, a) - ref).max() <= TOL
+
+
+@pytest.mark.parametrize("case", AXIS_ANGLE_CASES)
+def test_head_json_without_action_features_is_axis_angle(case: str) -> None:
+    spec = json.loads((VECTORS / case / "head.json").read_text())
+    assert "action_features" not in spec  # the committed vectors predate the field
+    model = torch_head(VECTORS / case)
+    assert model.config.action_features == "axis_angle" and model.action_mean.shape == (7,)
+
+
+def test_unknown_action_chart_is_refused(tmp_path: Path) -> None:
+    b = tmp_path / "b"
+    shutil.copytree(VECTORS / "d32-rot6d", b)
+    spec = json.loads((b / "head.json").read_text())
+    spec["action_features"] = "euler"
+    (b / "head.json").write_text(json.dumps(spec))
+    _rehash(b, "head.json")
+    with pytest.raises(ob.InvalidFieldError, match=r"head\.json.*action_features.*euler"):
+        ob.Head.load(b)
+    with pytest.raises(ValueError, match="action_features"):
+        load_head_bundle(b)
 
 
 def test_float64_is_converted_and_other_dtypes_refused() -> None:

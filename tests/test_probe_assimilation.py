@@ -51,7 +51,7 @@ def torch_objective(
     return float(loss.detach()), mu.grad.numpy(), lv.grad.numpy()
 
 
-@pytest.mark.parametrize("case", ["d16-default", "d32-layers", "d64-default"])
+@pytest.mark.parametrize("case", ["d16-default", "d32-layers", "d64-default", "d32-rot6d"])
 @pytest.mark.parametrize("outcome", [(True, 0.02, 0.0), (False, -0.01, 0.004)])
 def test_rust_gradient_matches_torch_autograd(case: str, outcome: tuple[bool, float, float]) -> None:
     bundle: Path = VECTORS / case
@@ -69,6 +69,10 @@ def test_rust_gradient_matches_torch_autograd(case: str, outcome: tuple[bool, fl
     )
     eps = rng.standard_normal((12, d)).astype(np.float32)
     action = (rng.standard_normal(7) * 0.2).astype(np.float32)
+    if case == "d32-rot6d":
+        # A top-down grasp (rotation angle near pi, at the axis-angle branch cut): the rot6d
+        # features change only the action MLP's input, the reverse pass in z is the same.
+        action[3:6] = (np.pi - 1e-3) * np.array([np.cos(0.35), np.sin(0.35), 0.0], np.float32)
     loss, g_mu, g_lv = head.probe_gradient(prior[0], prior[1], q[0], q[1], eps, action, *outcome)
     ref_loss, ref_mu, ref_lv = torch_objective(model, prior, q, eps, action, outcome, 1.0)
     assert loss == pytest.approx(ref_loss, abs=1e-4)

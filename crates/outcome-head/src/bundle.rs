@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::error::{Error, Result};
+use crate::features::ActionFeatures;
 
 /// The `head.json` schema version this build reads and writes.
 pub const SCHEMA_VERSION: u64 = 1;
@@ -49,9 +50,16 @@ pub struct HeadSpec {
     pub trunk_layers: Vec<usize>,
     /// Activation function; only `"silu"` is defined.
     pub activation: String,
-    /// Mean subtracted from each action coordinate before the action MLP.
+    /// The action chart (see [`crate::features`]): `"axis_angle"` (7
+    /// features, the raw action) or `"rot6d"` (10 features: translation, the
+    /// first and third columns of the rotation matrix, width). A `head.json`
+    /// without the field is `"axis_angle"`.
+    #[serde(default = "default_action_features")]
+    pub action_features: String,
+    /// Mean subtracted from each action feature before the action MLP (one
+    /// value per feature of the chart).
     pub action_mean: Vec<f32>,
-    /// Standard deviation dividing each centred action coordinate.
+    /// Standard deviation dividing each centred action feature.
     pub action_std: Vec<f32>,
     /// Output names in order; must equal [`OUTPUT_NAMES`].
     pub outputs: Vec<String>,
@@ -59,7 +67,24 @@ pub struct HeadSpec {
     pub config_hash: String,
 }
 
+fn default_action_features() -> String {
+    ActionFeatures::AxisAngle.name().to_string()
+}
+
 impl HeadSpec {
+    /// The action chart named by `action_features`, or
+    /// [`Error::InvalidField`] naming `file` and the field.
+    pub fn features(&self, file: &Path) -> Result<ActionFeatures> {
+        ActionFeatures::from_name(file, &self.action_features)
+    }
+
+    /// Width of the action MLP's input: the number of features of the chart
+    /// (the raw action dimension for an unknown chart, which
+    /// [`HeadSpec::validate`] refuses).
+    pub fn feature_dim(&self) -> usize {
+        ActionFeatures::parse(&self.action_features).map_or(self.action_dim, ActionFeatures::dim)
+    }
+
     /// Checks every field for values the head cannot use.
     pub fn validate(&self, file: &Path) -> Result<()> {
         let bad = |field: &str, message: String| Error::InvalidField {
@@ -88,9 +113,18 @@ impl HeadSpec {
         if self.activation != "silu" {
             return Err(bad("activation", format!("only \"silu\" is defined, found {:?}", self.activation)));
         }
+        let features = self.features(file)?;
         for (field, v) in [("action_mean", &self.action_mean), ("action_std", &self.action_std)] {
-            if v.len() != self.action_dim {
-                return Err(bad(field, format!("needs {} values, found {}", self.action_dim, v.len())));
+            if v.len() != features.dim() {
+                return Err(bad(
+                    field,
+                    format!(
+                        "needs {} values (one per {:?} action feature), found {}",
+                        features.dim(),
+                        features.name(),
+                        v.len()
+                    ),
+                ));
             }
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
                 return Err(bad(field, format!("value {i} is not finite")));
@@ -108,7 +142,7 @@ impl HeadSpec {
     /// The tensors the layout needs, as (name, shape) in a fixed order.
     pub fn tensor_shapes(&self) -> Vec<(String, Vec<usize>)> {
         let mut v = Vec::new();
-        let mut n_in = self.action_dim;
+        let mut n_in = self.feature_dim();
         for (i, &w) in self.action_layers.iter().enumerate() {
             v.push((format!("action.{i}.weight"), vec![w, n_in]));
             v.push((format!("action.{i}.bias"), vec![w]));

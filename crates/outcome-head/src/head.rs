@@ -3,7 +3,8 @@
 //! Layout (paper, "Corpus, Architecture, and Training"):
 //!
 //! ```text
-//! x     = (a - action_mean) / action_std                  per candidate
+//! x     = (phi(a) - action_mean) / action_std             per candidate
+//!         phi: the action chart of head.json (crate::features)
 //! e     = silu(A_L ... silu(A_1 x + a_1) ... + a_L)        action MLP, per candidate
 //! gamma = 1 + W_g z + b_g,  beta = W_b z + b_b             FiLM, per latent sample
 //! h_0   = gamma * e + beta                                 per (z, a) pair
@@ -23,6 +24,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::bundle::{HeadBundle, HeadSpec, N_OUTPUTS};
 use crate::error::{Error, Result};
+use crate::features::ActionFeatures;
 use crate::kernels;
 
 /// One affine layer, `y = W x + b`, with `W` stored row-major (out x in).
@@ -104,6 +106,7 @@ fn grow(buf: &mut Vec<f32>, len: usize) {
 #[derive(Debug, Clone)]
 pub struct Head {
     spec: HeadSpec,
+    features: ActionFeatures,
     pub(crate) action: Vec<Dense>,
     pub(crate) gamma: Dense,
     pub(crate) beta: Dense,
@@ -120,7 +123,8 @@ impl Head {
     /// Builds the head from an already validated bundle.
     pub fn from_bundle(mut bundle: HeadBundle) -> Result<Self> {
         let spec = bundle.spec.clone();
-        let mut n_in = spec.action_dim;
+        let features = spec.features(&bundle.dir.join(crate::bundle::HEAD_JSON))?;
+        let mut n_in = features.dim();
         let mut action = Vec::new();
         for (i, &w) in spec.action_layers.iter().enumerate() {
             action.push(Dense::take(&mut bundle, &format!("action.{i}"), n_in, w)?);
@@ -134,7 +138,28 @@ impl Head {
             n_in = w;
         }
         let out = Dense::take(&mut bundle, "out", n_in, N_OUTPUTS)?;
-        Ok(Self { spec, action, gamma, beta, trunk, out })
+        Ok(Self { spec, features, action, gamma, beta, trunk, out })
+    }
+
+    /// The action chart the action MLP reads (`action_features` of `head.json`).
+    pub fn action_features(&self) -> ActionFeatures {
+        self.features
+    }
+
+    /// The normalised features `x = (phi(a) - action_mean) / action_std` of
+    /// `n_a` actions (row-major n_a x 7) into `x` (row-major n_a x F, F the
+    /// chart's feature count): the one input map of the action MLP, shared by
+    /// [`Head::forward`] and the probe likelihood of [`crate::tta`].
+    pub(crate) fn normalised_features(&self, actions: &[f32], n_a: usize, x: &mut [f32]) {
+        let a_dim = self.spec.action_dim;
+        let f_dim = self.features.dim();
+        let (mean, std) = (&self.spec.action_mean, &self.spec.action_std);
+        for (dst, src) in x[..n_a * f_dim].chunks_exact_mut(f_dim).zip(actions[..n_a * a_dim].chunks_exact(a_dim)) {
+            self.features.map(src, dst);
+            for c in 0..f_dim {
+                dst[c] = (dst[c] - mean[c]) / std[c];
+            }
+        }
     }
 
     /// The layout read from `head.json`.
@@ -218,17 +243,12 @@ impl Head {
         if k == 0 || n_a == 0 {
             return Ok(());
         }
-        let a_dim = self.spec.action_dim;
         let widest = |layers: &[Dense]| layers.iter().map(|l| l.n_out).max().unwrap_or(0);
         let emb_width = self.gamma.n_out;
 
         // Action MLP, once per candidate.
-        grow(&mut scratch.norm, n_a * a_dim);
-        for (dst, src) in scratch.norm.chunks_exact_mut(a_dim).zip(actions.chunks_exact(a_dim)) {
-            for c in 0..a_dim {
-                dst[c] = (src[c] - self.spec.action_mean[c]) / self.spec.action_std[c];
-            }
-        }
+        grow(&mut scratch.norm, n_a * self.features.dim());
+        self.normalised_features(actions, n_a, &mut scratch.norm);
         let w = widest(&self.action);
         grow(&mut scratch.emb[0], n_a * w);
         grow(&mut scratch.emb[1], n_a * w);

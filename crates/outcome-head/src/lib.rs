@@ -4,6 +4,7 @@
 pub mod acquisition;
 pub mod bundle;
 pub mod error;
+pub mod features;
 pub mod head;
 mod kernels;
 pub mod mixture;
@@ -13,6 +14,7 @@ pub mod tta;
 pub use acquisition::{Acquisition, AcquisitionScratch, AcquisitionSpec, argmax_first};
 pub use bundle::{HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
 pub use error::{Error, Result};
+pub use features::ActionFeatures;
 pub use head::{Head, Scratch};
 pub use mixture::{LogLik, Mixture, Outcome, d_marg, d_post, rng_for, sample_latents, success_moments};
 pub use tta::{Assimilation, Gaussian, HeadProbe, ProbeLikelihood, TtaConfig};

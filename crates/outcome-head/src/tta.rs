@@ -304,8 +304,10 @@ impl<'a> HeadProbe<'a> {
                 message: format!("margin must be finite and slip finite and >= 0, got {outcome:?}"),
             });
         }
-        let spec = head.spec();
-        let mut x: Vec<f32> = (0..a_dim).map(|c| (action[c] - spec.action_mean[c]) / spec.action_std[c]).collect();
+        // The features do not depend on z: the chart only changes this input,
+        // not the reverse pass below.
+        let mut x = vec![0.0; head.action_features().dim()];
+        head.normalised_features(action, 1, &mut x);
         for layer in &head.action {
             let mut y = vec![0.0; layer.n_out];
             layer.apply(&x, 1, &mut y, true);

@@ -160,3 +160,54 @@ fn bad_inputs_are_typed_errors() {
         Err(Error::InputShape { name: "logvar", .. })
     ));
 }
+
+/// Rewrites one field of head.json (re-hashed into the manifest).
+fn set_field(dir: &Path, field: &str, value: serde_json::Value) {
+    let path = dir.join("head.json");
+    let mut spec: serde_json::Value = serde_json::from_slice(&fs::read(&path).unwrap()).unwrap();
+    spec[field] = value;
+    fs::write(&path, serde_json::to_vec(&spec).unwrap()).unwrap();
+    common::rehash(dir, "head.json");
+}
+
+#[test]
+fn unknown_action_chart_is_refused_naming_file_and_field() {
+    let dir = common::scratch_copy("d32-rot6d");
+    set_field(&dir, "action_features", serde_json::json!("quaternion"));
+    match load_err(&dir) {
+        Error::InvalidField { file, field, message } => {
+            assert!(file.ends_with("head.json"), "{}", file.display());
+            assert_eq!(field, "action_features");
+            assert!(message.contains("quaternion") && message.contains("rot6d"), "{message}");
+        }
+        e => panic!("wrong error: {e}"),
+    }
+    set_field(&dir, "action_features", serde_json::json!(6));
+    assert!(matches!(load_err(&dir), Error::Json { .. }));
+}
+
+#[test]
+fn normalisation_must_have_the_chart_s_feature_count() {
+    // A rot6d head.json with 7-value normalisation (the axis_angle count).
+    let dir = common::scratch_copy("d32-rot6d");
+    set_field(&dir, "action_mean", serde_json::json!(vec![0.0; 7]));
+    match load_err(&dir) {
+        Error::InvalidField { field, message, .. } => {
+            assert_eq!(field, "action_mean");
+            assert!(message.contains("10"), "{message}");
+        }
+        e => panic!("wrong error: {e}"),
+    }
+    // An axis_angle head relabelled rot6d: the first action layer has 7 inputs, not 10.
+    let dir = common::scratch_copy("d16-default");
+    set_field(&dir, "action_features", serde_json::json!("rot6d"));
+    set_field(&dir, "action_mean", serde_json::json!(vec![0.0; 10]));
+    set_field(&dir, "action_std", serde_json::json!(vec![1.0; 10]));
+    match load_err(&dir) {
+        Error::ShapeMismatch { tensor, expected, found, .. } => {
+            assert_eq!(tensor, "action.0.weight");
+            assert_eq!((expected, found), (vec![256, 10], vec![256, 7]));
+        }
+        e => panic!("wrong error: {e}"),
+    }
+}

@@ -16,7 +16,7 @@ pub fn golden(case: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/vectors/head").join(case)
 }
 
-pub const CASES: [&str; 4] = ["d16-default", "d32-default", "d64-default", "d32-layers"];
+pub const CASES: [&str; 5] = ["d16-default", "d32-default", "d64-default", "d32-layers", "d32-rot6d"];
 
 /// f32 tensors of a safetensors file, with their shapes.
 pub fn read_f32(path: &Path) -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {

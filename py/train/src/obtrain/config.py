@@ -26,6 +26,11 @@ OUTPUT_NAMES: tuple[str, ...] = (
 #: The ``head.json`` schema version written by this package and read by the Rust crate.
 HEAD_SCHEMA_VERSION = 1
 
+#: The action charts of the head (``head.json`` ``action_features``) and their feature counts:
+#: ``axis_angle`` feeds the raw 7-D action; ``rot6d`` replaces the axis-angle r_a by the first
+#: and third columns of R = exp(r_a), continuous across the angle-pi branch cut (obtrain.head).
+ACTION_FEATURES: dict[str, int] = {"axis_angle": 7, "rot6d": 10}
+
 
 @dataclass(frozen=True)
 class HeadConfig:
@@ -34,7 +39,10 @@ class HeadConfig:
     ``action_layers`` are the output widths of the action MLP (each followed by
     SiLU; the last is the embedding width FiLM modulates); ``trunk_layers`` the
     widths of the trunk after FiLM. Empty lists default to two layers of
-    ``hidden`` units each, the paper's architecture.
+    ``hidden`` units each, the paper's architecture. ``action_features`` is
+    the action chart (:data:`ACTION_FEATURES`); the default ``axis_angle`` is
+    the layout of heads written before the chart existed, training sets it
+    from ``[model] action_features`` (default ``rot6d``).
     """
 
     latent_dim: int = 64
@@ -43,6 +51,7 @@ class HeadConfig:
     action_layers: tuple[int, ...] = field(default_factory=tuple)
     trunk_layers: tuple[int, ...] = field(default_factory=tuple)
     activation: str = "silu"
+    action_features: str = "axis_angle"
 
     def __post_init__(self) -> None:
         if not self.action_layers:
@@ -57,10 +66,19 @@ class HeadConfig:
             raise ValueError(f"action_dim must be 7 (Eq. action), got {self.action_dim}")
         if self.activation != "silu":
             raise ValueError(f"only the 'silu' activation is defined, got {self.activation!r}")
+        if self.action_features not in ACTION_FEATURES:
+            raise ValueError(
+                f"action_features must be one of {tuple(ACTION_FEATURES)}, got {self.action_features!r}"
+            )
         for name in ("action_layers", "trunk_layers"):
             widths = getattr(self, name)
             if any(w <= 0 for w in widths):
                 raise ValueError(f"{name} must hold positive widths, got {widths}")
+
+    @property
+    def feature_dim(self) -> int:
+        """Features per action under :attr:`action_features` (the action MLP's input width)."""
+        return ACTION_FEATURES[self.action_features]
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -102,6 +120,9 @@ class ModelConfig:
     (fast CPU runs), ``mlp`` (vector observations: the synthetic oracle) or
     ``state_mlp`` (the privileged-state baseline on the 14-vector).
     ``views``: views fused per scene (0 = all of the dataset's views).
+    ``action_features``: the head's action chart, ``rot6d`` (default: the
+    rotation as two columns of its matrix, continuous at angle pi) or
+    ``axis_angle`` (the raw 7-D action, the layout of older runs).
     """
 
     encoder: str = "resnet18"
@@ -110,6 +131,7 @@ class ModelConfig:
     mlp_hidden: tuple[int, ...] = (256, 256)
     head_hidden: int = 256
     views: int = 0
+    action_features: str = "rot6d"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mlp_hidden", tuple(int(w) for w in self.mlp_hidden))
@@ -122,9 +144,15 @@ class ModelConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.views < 0:
             raise ValueError(f"views must be >= 0, got {self.views}")
+        if self.action_features not in ACTION_FEATURES:
+            raise ValueError(
+                f"action_features must be one of {tuple(ACTION_FEATURES)}, got {self.action_features!r}"
+            )
 
     def head_config(self) -> HeadConfig:
-        return HeadConfig(latent_dim=self.latent_dim, hidden=self.head_hidden)
+        return HeadConfig(
+            latent_dim=self.latent_dim, hidden=self.head_hidden, action_features=self.action_features
+        )
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ def head_spec(model: OutcomeHead, config_hash: str) -> dict[str, Any]:
         "action_layers": list(c.action_layers),
         "trunk_layers": list(c.trunk_layers),
         "activation": c.activation,
+        "action_features": c.action_features,
         "action_mean": _exact_floats(model.action_mean),
         "action_std": _exact_floats(model.action_std),
         "outputs": list(OUTPUT_NAMES),
@@ -89,7 +90,11 @@ def write_head_files(model: OutcomeHead, out_dir: Path, config_hash: str) -> Non
 
 
 def _head_config(d: dict[str, Any]) -> HeadConfig:
-    """The head layout recorded in a checkpoint's ``head_config`` or a bundle's ``head.json``."""
+    """The head layout recorded in a checkpoint's ``head_config`` or a bundle's ``head.json``.
+
+    A record without ``action_features`` predates the field: its head reads the raw
+    action (``axis_angle``).
+    """
     return HeadConfig(
         latent_dim=d["latent_dim"],
         action_dim=d["action_dim"],
@@ -97,6 +102,7 @@ def _head_config(d: dict[str, Any]) -> HeadConfig:
         action_layers=tuple(d["action_layers"]),
         trunk_layers=tuple(d["trunk_layers"]),
         activation=d["activation"],
+        action_features=d.get("action_features", "axis_angle"),
     )
 
 
@@ -122,15 +128,16 @@ def load_head_bundle(bundle: Path) -> OutcomeHead:
 def fresh_head(config: HeadConfig, seed: int, randomise_normalisation: bool = True) -> OutcomeHead:
     """A seeded, untrained head (for tests and golden vectors).
 
-    With ``randomise_normalisation`` the action mean/std are drawn too, so that
-    tests exercise the normalisation rather than the identity.
+    With ``randomise_normalisation`` the action mean/std (one per feature of the
+    chart) are drawn too, so that tests exercise the normalisation rather than
+    the identity.
     """
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
     model = OutcomeHead(config)
     if randomise_normalisation:
-        mean = torch.randn(config.action_dim, generator=gen) * 0.1
-        std = torch.rand(config.action_dim, generator=gen) * 0.5 + 0.1
+        mean = torch.randn(config.feature_dim, generator=gen) * 0.1
+        std = torch.rand(config.feature_dim, generator=gen) * 0.5 + 0.1
         model.set_action_normalisation(mean, std)
     return model
 

@@ -372,8 +372,8 @@ def fit(
     else:
         mean, std = input_normalisation(train, state_input)
         model.encoder.set_input_normalisation(mean, std)
-        amean, astd = action_normalisation(train)
-        model.head.set_action_normalisation(amean, astd)
+        a = train.actions[train.executable]  # features of the executable pairs (all, if fewer than 2)
+        model.head.fit_action_normalisation(torch.from_numpy(a if a.shape[0] >= 2 else train.actions))
         model.to(device)
 
     run_info = {
@@ -538,6 +538,7 @@ def load_run(run: Path) -> tuple[OutcomeModel, FitConfig, dict[str, Any]]:
         hidden=hc["hidden"],
         action_layers=tuple(hc["action_layers"]),
         trunk_layers=tuple(hc["trunk_layers"]),
+        action_features=hc.get("action_features", "axis_angle"),
     )
     encoder = build_encoder(config.model, tuple(ckpt["view_shape"]))
     encoder.load_state_dict(ckpt["encoder_state"])

@@ -3,12 +3,20 @@
 Layout (paper, "Corpus, Architecture, and Training"; the Rust crate
 ``outcome-head`` implements the same function for inference)::
 
-    x     = (a - action_mean) / action_std
+    x     = (phi(a) - action_mean) / action_std           phi: the action chart
     e     = silu(A_L ... silu(A_1 x + a_1) ... + a_L)      action MLP
     gamma = 1 + W_g z + b_g,  beta = W_b z + b_b           FiLM on z
     h     = gamma * e + beta                               applied once
     h     = silu(T_i h + t_i) for each trunk layer
     out   = W_o h + b_o                                    6 outputs
+
+The action chart phi (``HeadConfig.action_features``, ``head.json``
+``action_features``): ``axis_angle`` is the identity on a = (t_a, r_a, w);
+``rot6d`` maps it to (t_a, R e_1, R e_3, w), 10 features, R = exp([r_a]_x).
+Axis-angle jumps at rotation angle pi (+pi n and -pi n are one rotation, and
+every top-down grasp has angle pi); the two columns of R do not.
+:func:`action_features` is the one implementation in Python, the Rust crate's
+``features.rs`` evaluates the same expressions in f32.
 """
 
 from __future__ import annotations
@@ -16,7 +24,40 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from obtrain.config import HeadConfig
+from obtrain.config import ACTION_FEATURES, HeadConfig
+
+#: Below this squared angle the Rodrigues coefficients use their series (as in the Rust crate).
+SMALL_ANGLE_SQ = 1e-6
+
+
+def rotation_columns(r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first and third columns of R = exp([r]_x) for axis-angle vectors r (..., 3).
+
+    Rodrigues in the dtype of ``r``: R = cos(t) I + A [r]_x + B r r^T with t = |r|,
+    A = sin(t) / t, B = 2 (sin(t/2) / t)^2, cos(t) = 1 - B t^2; for t^2 < 1e-6 the
+    series A = 1 - t^2/6, B = 1/2 - t^2/24.
+    """
+    x, y, z = r.unbind(-1)
+    t2 = x * x + y * y + z * z
+    small = t2 < SMALL_ANGLE_SQ
+    t = torch.sqrt(torch.where(small, torch.ones_like(t2), t2))
+    half = torch.sin(0.5 * t) / t
+    a = torch.where(small, 1.0 - t2 / 6.0, torch.sin(t) / t)
+    b = torch.where(small, 0.5 - t2 / 24.0, 2.0 * half * half)
+    c = 1.0 - b * t2
+    col1 = torch.stack((c + b * x * x, a * z + b * x * y, -a * y + b * x * z), dim=-1)
+    col3 = torch.stack((a * y + b * x * z, -a * x + b * y * z, c + b * z * z), dim=-1)
+    return col1, col3
+
+
+def action_features(a: torch.Tensor, chart: str) -> torch.Tensor:
+    """The chart's features of actions a (..., 7): (..., 7) for axis_angle, (..., 10) for rot6d."""
+    if chart == "axis_angle":
+        return a
+    if chart == "rot6d":
+        col1, col3 = rotation_columns(a[..., 3:6])
+        return torch.cat((a[..., :3], col1, col3, a[..., 6:7]), dim=-1)
+    raise ValueError(f"action_features must be one of {tuple(ACTION_FEATURES)}, got {chart!r}")
 
 
 class Film(nn.Module):
@@ -35,8 +76,9 @@ class OutcomeHead(nn.Module):
     """p_psi(y | z, a) with the six outputs of DESIGN §3.
 
     The action normalisation ``action_mean``/``action_std`` are buffers of the
-    model (set them with :meth:`set_action_normalisation` from training data);
-    export writes them to ``head.json``.
+    model, one value per action feature of the chart (set them with
+    :meth:`set_action_normalisation`, or from training actions with
+    :meth:`fit_action_normalisation`); export writes them to ``head.json``.
     """
 
     action_mean: torch.Tensor
@@ -46,10 +88,10 @@ class OutcomeHead(nn.Module):
         super().__init__()
         self.config = config or HeadConfig()
         c = self.config
-        self.register_buffer("action_mean", torch.zeros(c.action_dim))
-        self.register_buffer("action_std", torch.ones(c.action_dim))
+        self.register_buffer("action_mean", torch.zeros(c.feature_dim))
+        self.register_buffer("action_std", torch.ones(c.feature_dim))
         layers: list[nn.Module] = []
-        n_in = c.action_dim
+        n_in = c.feature_dim
         for w in c.action_layers:
             layers.append(nn.Linear(n_in, w))
             n_in = w
@@ -64,17 +106,35 @@ class OutcomeHead(nn.Module):
         self.act = nn.SiLU()
 
     def set_action_normalisation(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Sets the per-feature mean/std (``config.feature_dim`` values each)."""
+        n = self.config.feature_dim
+        if mean.shape != (n,) or std.shape != (n,):
+            raise ValueError(
+                f"action_mean/action_std need {n} values ({self.config.action_features!r} features), "
+                f"got {tuple(mean.shape)} and {tuple(std.shape)}"
+            )
         if torch.any(std <= 0):
             raise ValueError("action_std must be positive")
         self.action_mean.copy_(mean.to(self.action_mean))
         self.action_std.copy_(std.to(self.action_std))
+
+    @torch.no_grad()
+    def fit_action_normalisation(self, actions: torch.Tensor, min_std: float = 1e-3) -> None:
+        """Mean/std of the chart's features of training actions (N, 7), std clamped at ``min_std``."""
+        f = self.features(actions.reshape(-1, actions.shape[-1]).double())
+        std = f.std(dim=0, correction=0).float().clamp(min=min_std)
+        self.set_action_normalisation(f.mean(dim=0).float(), std)
+
+    def features(self, a: torch.Tensor) -> torch.Tensor:
+        """The chart's features of actions a (..., 7), in the dtype of ``a``."""
+        return action_features(a, self.config.action_features)
 
     def n_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
     def embed_actions(self, a: torch.Tensor) -> torch.Tensor:
         """Action embedding e(a), once per action: (..., 7) -> (..., E)."""
-        h = (a - self.action_mean) / self.action_std
+        h = (self.features(a) - self.action_mean) / self.action_std
         for layer in self.action:
             h = self.act(layer(h))
         return h
