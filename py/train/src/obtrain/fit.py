@@ -19,7 +19,8 @@ same eps as one process (each rank takes its slice).
 Data parallel: under ``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped
 in DistributedDataParallel (gloo on CPU, nccl on GPU); every rank reads the
 whole dataset, takes a contiguous slice of each global batch, and normalises
-the loss by the all-reduced weight and scene totals, so the averaged gradient
+the loss by the all-reduced counts of scenes (those with an executable pair, whose
+weights are self-normalised per scene) and of all scenes, so the averaged gradient
 equals the one-process gradient of the global batch. Rank 0 writes the run
 folder.
 """
@@ -54,6 +55,7 @@ from obtrain.loss import (
     is_warmup,
     outcome_loss,
     rate_weight,
+    scene_weights,
 )
 from obtrain.metrics import action_response, pooled_auc, within_scene_auc
 
@@ -173,15 +175,6 @@ def input_normalisation(
     return flat.mean(dim=1), flat.std(dim=1)
 
 
-def action_normalisation(fold: Fold) -> tuple[torch.Tensor, torch.Tensor]:
-    a = fold.actions[fold.executable]
-    if a.shape[0] < 2:
-        a = fold.actions.reshape(-1, 7)
-    mean = torch.from_numpy(a.mean(axis=0)).float()
-    std = torch.from_numpy(a.std(axis=0)).float().clamp(min=1e-3)
-    return mean, std
-
-
 def build_model(config: FitConfig, view_shape: tuple[int, ...], init_weights: Path | None) -> OutcomeModel:
     torch.manual_seed(config.train.seed)
     encoder = build_encoder(config.model, view_shape, init_weights)
@@ -227,8 +220,8 @@ def predict(
         s_all.append(torch.sigmoid(out[..., 0]).mean(dim=1).cpu())
         mu_all.append(mu.float().cpu())
         lv_all.append(logvar.float().cpu())
-        w = torch.where(b.executable, b.weight, torch.zeros_like(b.weight))
-        tot = float(w.sum())
+        w, n_scenes = scene_weights(b.weight, b.executable)
+        tot = float(n_scenes)
         if tot > 0:
             terms = outcome_loss(out, b.success, b.margin, b.slip, w / tot, None, None, weights, "marg")
             d_sum += torch.stack([terms.d[n] for n in OUTCOMES]).double().cpu() * tot
@@ -436,10 +429,8 @@ def fit(
                     eps_gen = torch.Generator().manual_seed(_seed_for(tc.seed, PURPOSE_EPS, epoch, step))
                     eps_all = torch.randn(len(gidx), tc.samples, d, generator=eps_gen)
                     eps = eps_all[bounds[rank] : bounds[rank + 1]].to(device)
-                w_local = torch.where(b.executable, b.weight, torch.zeros_like(b.weight)).float()
-                totals = torch.tensor(
-                    [float(w_local.sum()), float(len(idx))], dtype=torch.float64, device=device
-                )
+                w_local, n_local = scene_weights(b.weight, b.executable)
+                totals = torch.tensor([float(n_local), float(len(idx))], dtype=torch.float64, device=device)
                 if world > 1:
                     dist.all_reduce(totals)
                 if not totals[0] > 0:

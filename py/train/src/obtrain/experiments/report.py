@@ -2,7 +2,7 @@
 with the paper's numbers beside ours, per corpus, the scale and seeds, and the
 headline claims checked against our numbers (agree / disagree, as measured).
 
-Paper numbers are transcribed from ``shared/paper/outcome-bottleneck.tex`` (section
+Paper numbers are transcribed from the paper (section
 Results) into :data:`PAPER`; nothing here computes a metric.
 """
 
