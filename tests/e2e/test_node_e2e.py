@@ -141,7 +141,11 @@ def test_sigterm_loses_nothing(node_bin: Path, tmp_path: Path) -> None:
     assert node.stop(signal.SIGTERM) == 0
     msgs, error = read_mcap_streaming(node.log)
     assert error is None
-    assert len(msgs) == 1 + 2 * 10
+    # config, (latent, decision) per message, and the closing delivery totals
+    assert len(msgs) == 1 + 2 * 10 + 1
+    topic, totals = msgs[-1]
+    assert topic == "/ob/delivery" and totals["kind"] == "totals"
+    assert (totals["published"], totals["undelivered_total"], totals["latents_received"]) == (10, 0, 10)
 
 
 PUBLISHER = """

@@ -119,7 +119,7 @@ fn over_ipc(bundle: &Bundle, cfg: &NodeConfig, opts: &BenchOptions) -> Result<Va
         let p = &cfg.node.prefix;
         let (latent_svc, latent_ev) = open_service::<LatentMsg>(&node, &service_name(p, "latent"), qos)?;
         let (decision_svc, decision_ev) = open_service::<DecisionMsg>(&node, &service_name(p, "decision"), qos)?;
-        let publisher = latent_svc.publisher_builder().create().map_err(|e| ipc_err("publisher", e))?;
+        let publisher = crate::ipc::client_publisher(&latent_svc, Duration::from_secs(30))?;
         let notifier = latent_ev.notifier_builder().create().map_err(|e| ipc_err("notifier", e))?;
         let subscriber = decision_svc.subscriber_builder().create().map_err(|e| ipc_err("subscriber", e))?;
         let listener = decision_ev.listener_builder().create().map_err(|e| ipc_err("listener", e))?;

@@ -8,30 +8,49 @@
 //! Everyone opens the services with the QoS of [`Qos`], so that whichever
 //! process comes first creates them compatibly (the Python twins in
 //! `obsim.msg` use the same numbers).
+//!
+//! Delivery (docs/messages.md): no service overflows (safe overflow off), so a
+//! full subscriber buffer refuses a sample instead of silently overwriting
+//! its oldest one. The node's decision publisher never waits for a client
+//! (`DiscardData`): a DecisionMsg that a subscriber's full buffer refuses is
+//! counted (subscribers minus recipients of the send) and logged on
+//! `/ob/delivery`, and the client sees a gap in the seqs it sent. Clients
+//! retry a refused latent or feedback until the node has room, for a bounded
+//! time ([`client_publisher`]), so inputs are not lost either.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use std::cell::RefCell;
+
+use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
+use serde::Serialize;
 
 use crate::bundle::Bundle;
 use crate::config::NodeConfig;
 use crate::decide::Counts;
 use crate::error::{Error, Result};
-use crate::msg::{DecisionMsg, FeedbackMsg, LatentMsg};
+use crate::log::Channel;
+use crate::msg::{DecisionMsg, FeedbackMsg, LatentMsg, Verdict};
 use crate::session::Session;
 
 /// QoS every participant uses for the three pub/sub services and their events.
 #[derive(Debug, Clone, Copy)]
 pub struct Qos {
-    /// Subscriber buffer (samples beyond it overwrite the oldest).
+    /// Subscriber buffer: the service's largest subscriber buffer and the
+    /// node's own subscriber buffer (a full buffer refuses new samples).
     pub buffer: usize,
+    /// iceoryx2 safe overflow (a full buffer overwrites its oldest sample):
+    /// off on every service, so that nothing is lost without a count.
+    pub safe_overflow: bool,
     /// Publishers per service.
     pub max_publishers: usize,
     /// Subscribers per service.
@@ -47,7 +66,15 @@ pub struct Qos {
 impl Qos {
     /// The QoS with a given buffer (the other numbers are fixed).
     pub fn with_buffer(buffer: usize) -> Self {
-        Self { buffer, max_publishers: 8, max_subscribers: 8, max_nodes: 32, max_notifiers: 16, max_listeners: 8 }
+        Self {
+            buffer,
+            safe_overflow: false,
+            max_publishers: 8,
+            max_subscribers: 8,
+            max_nodes: 32,
+            max_notifiers: 16,
+            max_listeners: 8,
+        }
     }
 }
 
@@ -87,6 +114,7 @@ pub fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .service_builder(&svc_name)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(qos.buffer)
+        .enable_safe_overflow(qos.safe_overflow)
         .history_size(0)
         .max_publishers(qos.max_publishers)
         .max_subscribers(qos.max_subscribers)
@@ -104,6 +132,111 @@ pub fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .open_or_create()
         .map_err(|e| ipc_err(&ev_name_s, e))?;
     Ok((svc, ev))
+}
+
+/// A client's publisher (latent or feedback): a send that the node's full
+/// subscriber buffer refuses is retried until it is delivered or `timeout`
+/// has passed, and then fails with `SendError::UnableToDeliver` (a dead or
+/// stuck node does not hang the client). The Python twin is
+/// `obsim.msg.Services.send_latent`.
+///
+/// # Errors
+/// [`Error::Ipc`].
+pub fn client_publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    svc: &PubSub<T>,
+    timeout: Duration,
+) -> Result<Publisher<ipc::Service, T, ()>> {
+    svc.publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(move |info: &BackpressureInfo| {
+            if info.elapsed_time > timeout { BackpressureAction::DiscardDataAndFail } else { BackpressureAction::Retry }
+        })
+        .create()
+        .map_err(|e| ipc_err("client publisher", e))
+}
+
+/// Delivery counts of the node's serving loop (`/ob/delivery`, the closing line).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct DeliveryCounts {
+    /// DecisionMsgs published (answers to latents and to rejected feedback).
+    pub published: u64,
+    /// (subscriber, message) pairs a full subscriber buffer refused.
+    pub undelivered: u64,
+    /// LatentMsgs taken from the latent service.
+    pub latents_received: u64,
+    /// FeedbackMsgs taken from the feedback service.
+    pub feedback_received: u64,
+}
+
+/// One `/ob/delivery` record.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DeliveryRecord {
+    /// `undelivered` (one published message some subscriber did not get) or
+    /// `totals` (the counts when the node stops).
+    pub kind: &'static str,
+    /// `latent` or `feedback`: what the undelivered message answered.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub answer_to: Option<&'static str>,
+    /// Its `seq`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seq: Option<u64>,
+    /// Its `scene_id`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene_id: Option<u64>,
+    /// Its verdict.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub verdict: Option<u32>,
+    /// Its reject code.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reject_code: Option<u32>,
+    /// Subscribers that did not receive it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub undelivered: Option<u64>,
+    /// DecisionMsgs published so far.
+    pub published: u64,
+    /// (subscriber, message) pairs not delivered so far.
+    pub undelivered_total: u64,
+    /// LatentMsgs received so far (`totals` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub latents_received: Option<u64>,
+    /// FeedbackMsgs received so far (`totals` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feedback_received: Option<u64>,
+}
+
+impl DeliveryRecord {
+    fn undelivered(msg: &DecisionMsg, missed: u64, counts: &DeliveryCounts) -> Self {
+        let feedback = msg.verdict == Verdict::Rejected as u32 && msg.reject_code >= 100;
+        Self {
+            kind: "undelivered",
+            answer_to: Some(if feedback { "feedback" } else { "latent" }),
+            seq: Some(msg.seq),
+            scene_id: Some(msg.scene_id),
+            verdict: Some(msg.verdict),
+            reject_code: Some(msg.reject_code),
+            undelivered: Some(missed),
+            published: counts.published,
+            undelivered_total: counts.undelivered,
+            latents_received: None,
+            feedback_received: None,
+        }
+    }
+
+    fn totals(counts: &DeliveryCounts) -> Self {
+        Self {
+            kind: "totals",
+            answer_to: None,
+            seq: None,
+            scene_id: None,
+            verdict: None,
+            reject_code: None,
+            undelivered: None,
+            published: counts.published,
+            undelivered_total: counts.undelivered,
+            latents_received: Some(counts.latents_received),
+            feedback_received: Some(counts.feedback_received),
+        }
+    }
 }
 
 /// Options of [`serve`] beyond the config.
@@ -128,6 +261,8 @@ pub struct ServeSummary {
     pub recv_to_logged_ns: Vec<u64>,
     /// Messages written to the log.
     pub logged: u64,
+    /// Published, undelivered and received counts.
+    pub delivery: DeliveryCounts,
     /// Why the loop ended.
     pub stopped_by: String,
 }
@@ -212,16 +347,42 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
         latent_listener: latent_ev.listener_builder().create().map_err(|e| ipc_err("latent listener", e))?,
         feedback_sub: feedback_svc.subscriber_builder().create().map_err(|e| ipc_err("feedback subscriber", e))?,
         feedback_listener: feedback_ev.listener_builder().create().map_err(|e| ipc_err("feedback listener", e))?,
-        decision_pub: decision_svc.publisher_builder().create().map_err(|e| ipc_err("decision publisher", e))?,
+        // Never wait for a client: a full subscriber buffer refuses the sample (counted below).
+        decision_pub: decision_svc
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| ipc_err("decision publisher", e))?,
         decision_notifier: decision_ev.notifier_builder().create().map_err(|e| ipc_err("decision notifier", e))?,
     };
     let mut session = Session::create(bundle, cfg.clone())?;
     session.collect = opts.collect_latencies;
     let mut batch: Vec<(LatentMsg, u64)> = Vec::with_capacity(cfg.node.buffer);
+    // Delivery counts and the undelivered messages not yet logged.
+    let delivery = RefCell::new((DeliveryCounts::default(), Vec::<DeliveryRecord>::new()));
     let publish = |msg: DecisionMsg| -> Result<()> {
         let sample = ports.decision_pub.loan_uninit().map_err(|e| ipc_err("loan decision", e))?;
-        sample.write_payload(msg).send().map_err(|e| ipc_err("send decision", e))?;
+        let recipients = sample.write_payload(msg).send().map_err(|e| ipc_err("send decision", e))?;
         ports.decision_notifier.notify().map_err(|e| ipc_err("notify decision", e))?;
+        // Every subscriber of the service is connected to this publisher by
+        // the send; the ones not among the recipients had a full buffer.
+        let subscribers = decision_svc.dynamic_config().number_of_subscribers();
+        let mut d = delivery.borrow_mut();
+        let (counts, records) = &mut *d;
+        counts.published += 1;
+        if recipients < subscribers {
+            let missed = (subscribers - recipients) as u64;
+            counts.undelivered += missed;
+            let rec = DeliveryRecord::undelivered(&msg, missed, counts);
+            records.push(rec);
+        }
+        Ok(())
+    };
+    let log_delivery = |session: &mut Session| -> Result<()> {
+        let records = std::mem::take(&mut delivery.borrow_mut().1);
+        for rec in &records {
+            session.log.write(Channel::Delivery, rec)?;
+        }
         Ok(())
     };
     let mut process = |session: &mut Session| -> Result<usize> {
@@ -230,7 +391,9 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
         while let Some(sample) = ports.feedback_sub.receive().map_err(|e| ipc_err("receive feedback", e))? {
             let f = *sample.payload();
             drop(sample);
+            delivery.borrow_mut().0.feedback_received += 1;
             session.feedback(&f, monotonic_ns(), &mut publish)?;
+            log_delivery(session)?;
             handled += 1;
         }
         batch.clear();
@@ -240,7 +403,9 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
             batch.push((m, monotonic_ns()));
         }
         if !batch.is_empty() {
+            delivery.borrow_mut().0.latents_received += batch.len() as u64;
             session.latents(&batch, &mut publish)?;
+            log_delivery(session)?;
             handled += batch.len();
         }
         Ok(handled)
@@ -336,18 +501,23 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
             return Err(e);
         }
     };
+    let delivery = delivery.into_inner().0;
+    session.log.write(Channel::Delivery, &DeliveryRecord::totals(&delivery))?;
     session.finish()?;
     let summary = ServeSummary {
         counts: session.engine.counts().clone(),
         recv_to_publish_ns: std::mem::take(&mut session.recv_to_publish_ns),
         recv_to_logged_ns: std::mem::take(&mut session.recv_to_logged_ns),
         logged: session.log.written(),
+        delivery,
         stopped_by,
     };
     if opts.announce {
         let c = &summary.counts;
+        let d = &summary.delivery;
         eprintln!(
-            "decision-node stopped ({}): act {} abstain {} sense {} rejected {} (rejects total {}), feedback {}, logged {} messages to {}",
+            "decision-node stopped ({}): act {} abstain {} sense {} rejected {} (rejects total {}), feedback {}, \
+             received latents {} feedback {}, published {} undelivered {}, logged {} messages to {}",
             summary.stopped_by,
             c.verdicts[0],
             c.verdicts[1],
@@ -355,6 +525,10 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
             c.verdicts[3],
             c.rejects_total,
             c.feedback,
+            d.latents_received,
+            d.feedback_received,
+            d.published,
+            d.undelivered,
             summary.logged,
             cfg.node.log.display()
         );

@@ -233,6 +233,12 @@ fn print_summary(s: &serde_json::Value) {
     );
     println!("rejects        {}", get("/rejects"));
     println!(
+        "delivery       undelivered {} ({} messages; subscriber buffers full)  totals {}",
+        get("/delivery/undelivered"),
+        get("/delivery/undelivered_messages"),
+        get("/delivery/totals")
+    );
+    println!(
         "latency (us)   p50 {}  p90 {}  p99 {}  max {}  (receive to publish, n = {})",
         get("/latency_recv_to_publish/p50_us"),
         get("/latency_recv_to_publish/p90_us"),

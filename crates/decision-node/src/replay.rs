@@ -8,6 +8,8 @@
 //! dropping the run-varying `timing` key. Decision payloads are compared as
 //! their 96 bytes; the persisted latents (`/ob/probe`) and the latent each
 //! decision used (`latent_used`) are compared like every other field.
+//! `/ob/delivery` records (which subscribers received a message) depend on
+//! the run and are not compared.
 //! Scoring runs on `threads` threads; the result does not depend on it.
 
 use serde_json::Value;
@@ -17,8 +19,8 @@ use crate::config::NodeConfig;
 use crate::decide::{Engine, FeedbackOutcome, Workspace};
 use crate::error::{Error, Result};
 use crate::log::{
-    LogContents, LoggedMessage, TOPIC_ACI, TOPIC_CONFIG, TOPIC_DECISION, TOPIC_FEEDBACK, TOPIC_LATENT, TOPIC_PROBE,
-    TOPIC_REJECT,
+    LogContents, LoggedMessage, TOPIC_ACI, TOPIC_CONFIG, TOPIC_DECISION, TOPIC_DELIVERY, TOPIC_FEEDBACK, TOPIC_LATENT,
+    TOPIC_PROBE, TOPIC_REJECT,
 };
 use crate::msg::{LatentMsg, decision_from_bytes};
 use crate::record::{FeedbackRecord, LatentRecord, unhex};
@@ -193,6 +195,8 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
                 inputs.push(Input::Feedback(r.to_msg()));
             }
             TOPIC_DECISION | TOPIC_ACI | TOPIC_REJECT | TOPIC_PROBE => expected.push(m),
+            // Transport records (what subscribers received) depend on the run, not the inputs.
+            TOPIC_DELIVERY => {}
             TOPIC_CONFIG => return Err(record_err(log, m, "a second /ob/config record".into())),
             other => return Err(record_err(log, m, format!("unknown channel {other}"))),
         }
@@ -304,8 +308,18 @@ pub fn inspect(log: &LogContents) -> Value {
     let (mut n_latent, mut n_feedback, mut n_aci, mut n_err, mut n_success) = (0_u64, 0_u64, 0_u64, 0_u64, 0_u64);
     let (mut n_probe, mut n_reassimilated, mut n_persisted_used) = (0_u64, 0_u64, 0_u64);
     let mut alpha_last = None;
+    let (mut undelivered, mut undelivered_msgs) = (0_u64, 0_u64);
+    let mut delivery_totals = Value::Null;
     for m in &log.messages {
         match m.topic.as_str() {
+            TOPIC_DELIVERY => match m.json.get("kind").and_then(Value::as_str) {
+                Some("undelivered") => {
+                    undelivered_msgs += 1;
+                    undelivered += m.json.get("undelivered").and_then(Value::as_u64).unwrap_or(0);
+                }
+                Some("totals") => delivery_totals = m.json.clone(),
+                _ => {}
+            },
             TOPIC_LATENT => n_latent += 1,
             TOPIC_FEEDBACK => n_feedback += 1,
             TOPIC_DECISION => {
@@ -355,7 +369,7 @@ pub fn inspect(log: &LogContents) -> Value {
         "abstention_rate": rate(verdicts[1], decided),
         "feedback": n_feedback,
         "feedback_applied": n_aci,
-        "empirical_coverage": rate(n_aci - n_err, n_aci),
+        "empirical_coverage": rate(n_aci.saturating_sub(n_err), n_aci),
         "success_rate_when_acting": rate(n_success, n_aci),
         "alpha_t_last": alpha_last,
         "sensing_enabled": config.and_then(|c| c.pointer("/sensing/enabled")).cloned(),
@@ -363,6 +377,11 @@ pub fn inspect(log: &LogContents) -> Value {
         "reassimilations": n_reassimilated,
         "decisions_on_persisted_latents": n_persisted_used,
         "rejects": rejects,
+        "delivery": {
+            "undelivered": undelivered,
+            "undelivered_messages": undelivered_msgs,
+            "totals": delivery_totals,
+        },
         "latency_recv_to_publish": latency_summary(&latency),
     })
 }

@@ -58,6 +58,7 @@ from obsim.msg import (
     MAX_CAND,
     MAX_LATENT_DIM,
     PROBE,
+    QOS_BUFFER,
     SENSE_RESPONSE,
     VERDICT_ACT,
     VERDICT_NAMES,
@@ -249,7 +250,8 @@ class ClosedLoop:
             raise ClosedLoopError(
                 f"no DecisionMsg for latent seq {seq} (scene {rec.scene_id}) on "
                 f"ob/{self.svc.prefix}/decision "
-                f"within {self.timeout_s} s: is the decision node still running?"
+                f"within {self.timeout_s} s: is the decision node still running? "
+                f"(client delivery counts: {self.svc.delivery()})"
             ) from None
         rec.latency_ms.append(1e3 * (time.perf_counter() - t0))
         rec.latents.append(seq)
@@ -357,6 +359,25 @@ def summarise(records: list[SceneRecord], protocol: str = "one-per-scene") -> di
     }
 
 
+def client_buffer(node_config: Path | None) -> int:
+    """The decision subscriber buffer that matches the node's: ``[node].buffer`` of its config
+    (the services' largest subscriber buffer), else the default."""
+    if node_config is None or not node_config.exists():
+        return QOS_BUFFER
+    import tomllib
+
+    node = tomllib.loads(node_config.read_text()).get("node", {})
+    return int(node.get("buffer", QOS_BUFFER))
+
+
+def node_undelivered(node_stderr: str) -> int | None:
+    """The node's count of DecisionMsgs a full subscriber buffer refused, from its closing line."""
+    import re
+
+    m = re.search(r"undelivered (\d+)", node_stderr)
+    return int(m.group(1)) if m else None
+
+
 def _fmt(x: Any) -> str:
     return "n/a" if x is None else (f"{x:.3f}" if isinstance(x, float) else str(x))
 
@@ -374,6 +395,13 @@ def summary_text(s: dict[str, Any]) -> str:
         f"  final alpha_t       {_fmt(s['final_alpha_t'])}",
         f"  round trip ms       p50 {_fmt(s['round_trip_ms_p50'])}  p99 {_fmt(s['round_trip_ms_p99'])}",
     ]
+    if "delivery" in s:
+        d = s["delivery"]
+        lines.append(
+            f"  delivery            {d.get('decisions_received')} decisions received, "
+            f"{d.get('decisions_missing')} missing (node: {_fmt(d.get('node_undelivered'))} undelivered), "
+            f"{d.get('feedback_answers')} feedback answers, {d.get('send_retries')} send retries"
+        )
     return "\n".join(lines)
 
 
@@ -423,10 +451,13 @@ def run_closed_loop(
     node_rc: int | None = None
     node_stderr = ""
     records: list[SceneRecord] = []
+    delivery: dict[str, Any] = {}
     protocol = ""
     t0 = time.perf_counter()
     try:
-        svc = Services(prefix)
+        # The client's decision buffer matches the node's [node].buffer (docs/messages.md).
+        buffer = client_buffer(node_config or Path("configs/node.toml")) if spawn_node else QOS_BUFFER
+        svc = Services(prefix, buffer=buffer)
         try:
             svc.wait_for_node(timeout_s)
         except TimeoutError as e:
@@ -450,6 +481,8 @@ def run_closed_loop(
             loop.close()
         # Let the node read the last feedback before it is stopped.
         time.sleep(0.2)
+        svc.receive()  # answers to the last feedback, if any, are counted
+        delivery = svc.delivery()
     finally:
         if node is not None:
             node_rc, node_stderr = node.stop()
@@ -468,6 +501,9 @@ def run_closed_loop(
         "node_stderr": node_stderr.strip() or None,
         "scenes": [asdict(r) for r in records],
     }
+    if node is not None:
+        delivery["node_undelivered"] = node_undelivered(node_stderr)
+    result["summary"]["delivery"] = delivery
     result = _json_safe(result)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)

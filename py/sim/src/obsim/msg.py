@@ -9,12 +9,21 @@ test checks against the Rust types.
 :class:`Services` opens the three services of a prefix (``ob/<prefix>/...``
 plus their ``/event`` companions) with the same QoS as the node, so that
 whichever process starts first creates them compatibly.
+
+Delivery (docs/messages.md): no service overflows, so a full subscriber
+buffer refuses a sample rather than overwriting its oldest one. A latent or
+feedback that the node's full buffer refuses is sent again until it is taken
+(bounded by ``send_timeout_s``, then :class:`DeliveryError`); a DecisionMsg
+that this client's full buffer refused is lost, counted by the node
+(``/ob/delivery``) and detected here as a gap in the seqs this client sent
+(:meth:`Services.delivery`).
 """
 
 from __future__ import annotations
 
 import ctypes
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -60,6 +69,8 @@ REJECT_CODES = {
 
 #: QoS shared with crates/decision-node/src/ipc.rs (`Qos::with_buffer`).
 QOS_BUFFER = 256
+#: No service overflows: a full subscriber buffer refuses new samples (ipc.rs `Qos::safe_overflow`).
+QOS_SAFE_OVERFLOW = False
 QOS_MAX_PUBLISHERS = 8
 QOS_MAX_SUBSCRIBERS = 8
 QOS_MAX_NODES = 32
@@ -166,11 +177,16 @@ def feedback(
     return f
 
 
-def _open(iox2: Any, node: Any, name: str, payload: type) -> tuple[Any, Any]:
+class DeliveryError(TimeoutError):
+    """A latent or feedback the node's full subscriber buffer kept refusing (no node, or a stuck one)."""
+
+
+def _open(iox2: Any, node: Any, name: str, payload: type, buffer: int = QOS_BUFFER) -> tuple[Any, Any]:
     svc = (
         node.service_builder(iox2.ServiceName.new(name))
         .publish_subscribe(payload)
-        .subscriber_max_buffer_size(QOS_BUFFER)
+        .subscriber_max_buffer_size(buffer)
+        .enable_safe_overflow(QOS_SAFE_OVERFLOW)
         .history_size(0)
         .max_publishers(QOS_MAX_PUBLISHERS)
         .max_subscribers(QOS_MAX_SUBSCRIBERS)
@@ -190,9 +206,19 @@ def _open(iox2: Any, node: Any, name: str, payload: type) -> tuple[Any, Any]:
 
 @dataclass
 class Services:
-    """The sensor-node side of one prefix: publish latents and feedback, receive decisions."""
+    """The sensor-node side of one prefix: publish latents and feedback, receive decisions.
+
+    ``buffer`` sizes this client's decision subscriber: it must hold every
+    decision the client can have outstanding (the closed loop has one latent
+    and one feedback answer in flight; a client that pipelines N latents
+    without reading needs N), otherwise the node's publisher finds it full and
+    the decision is lost, counted on both sides (:meth:`delivery`).
+    ``send_timeout_s`` bounds how long a refused latent or feedback is retried.
+    """
 
     prefix: str = "default"
+    buffer: int = QOS_BUFFER
+    send_timeout_s: float = 30.0
 
     def __post_init__(self) -> None:
         import iceoryx2 as iox2
@@ -203,13 +229,26 @@ class Services:
         base = f"ob/{self.prefix}"
         self.latent_svc, latent_ev = _open(iox2, self.node, base + "/latent", LatentMsg)
         self.feedback_svc, feedback_ev = _open(iox2, self.node, base + "/feedback", FeedbackMsg)
-        self.decision_svc, decision_ev = _open(iox2, self.node, base + "/decision", DecisionMsg)
-        self.latent_pub = self.latent_svc.publisher_builder().create()
+        self.decision_svc, decision_ev = _open(iox2, self.node, base + "/decision", DecisionMsg, self.buffer)
+        discard = iox2.BackpressureStrategy.DiscardData
+        self.latent_pub = self.latent_svc.publisher_builder().backpressure_strategy(discard).create()
         self.latent_notifier = latent_ev.notifier_builder().create()
-        self.feedback_pub = self.feedback_svc.publisher_builder().create()
+        self.feedback_pub = self.feedback_svc.publisher_builder().backpressure_strategy(discard).create()
         self.feedback_notifier = feedback_ev.notifier_builder().create()
-        self.decision_sub = self.decision_svc.subscriber_builder().create()
+        self.decision_sub = self.decision_svc.subscriber_builder().buffer_size(self.buffer).create()
         self.decision_listener = decision_ev.listener_builder().create()
+        # Delivery counters (see delivery()); _pending: latent seqs sent, not yet answered, in order.
+        self._pending: deque[int] = deque()
+        self._pending_count: dict[int, int] = {}
+        self.latents_sent = 0
+        self.feedback_sent = 0
+        self.send_retries = 0
+        self.decisions_received = 0
+        self.decisions_missing = 0
+        self.missing_seqs: list[int] = []
+        self.feedback_answers = 0
+        self.stray_decisions = 0
+        self._inbox: deque[DecisionMsg] = deque()
 
     def wait_for_node(self, timeout_s: float = 30.0) -> None:
         """Blocks until the node subscribes to the latent service (bounded)."""
@@ -219,22 +258,81 @@ class Services:
                 raise TimeoutError(f"no decision node subscribed to ob/{self.prefix}/latent in {timeout_s} s")
             time.sleep(0.005)
 
+    def _send(self, publisher: Any, notifier: Any, msg: Any, what: str) -> None:
+        """Sends until a subscriber (the node) took the sample, bounded by ``send_timeout_s``."""
+        deadline = time.monotonic() + self.send_timeout_s
+        while int(publisher.send_copy(msg) or 0) < 1:
+            self.send_retries += 1
+            if time.monotonic() > deadline:
+                raise DeliveryError(
+                    f"{what} on ob/{self.prefix}: no subscriber took it within {self.send_timeout_s} s "
+                    "(no decision node, or its buffer stayed full)"
+                )
+            time.sleep(0.0002)
+        notifier.notify()
+
     def send_latent(self, msg: LatentMsg) -> None:
-        self.latent_pub.send_copy(msg)
-        self.latent_notifier.notify()
+        """Publishes a latent (retried while the node's buffer is full); its seq is then awaited."""
+        self._send(self.latent_pub, self.latent_notifier, msg, f"latent seq {msg.seq}")
+        self.latents_sent += 1
+        self._pending.append(int(msg.seq))
+        self._pending_count[int(msg.seq)] = self._pending_count.get(int(msg.seq), 0) + 1
 
     def send_feedback(self, msg: FeedbackMsg) -> None:
-        self.feedback_pub.send_copy(msg)
-        self.feedback_notifier.notify()
+        """Publishes a feedback (retried while the node's buffer is full)."""
+        self._send(self.feedback_pub, self.feedback_notifier, msg, f"feedback for seq {msg.decision_seq}")
+        self.feedback_sent += 1
 
-    def receive(self) -> list[DecisionMsg]:
-        """Every decision waiting now (copies)."""
-        out: list[DecisionMsg] = []
-        while True:
+    def _count(self, d: DecisionMsg) -> None:
+        """Gap detection: the node answers latents in the order it took them, so
+        a decision for seq s means every latent sent before s without an answer
+        yet lost its decision (a full buffer here refused it)."""
+        self.decisions_received += 1
+        seq = int(d.seq)
+        if d.verdict == VERDICT_REJECTED and d.reject_code >= 100:
+            self.feedback_answers += 1
+        elif self._pending_count.get(seq, 0) > 0:
+            while self._pending:
+                s = self._pending.popleft()
+                self._pending_count[s] -= 1
+                if self._pending_count[s] == 0:
+                    del self._pending_count[s]
+                if s == seq:
+                    break
+                self.decisions_missing += 1
+                self.missing_seqs.append(s)
+        else:
+            self.stray_decisions += 1
+
+    def delivery(self) -> dict[str, Any]:
+        """This client's delivery counters: ``decisions_missing`` is the number of
+        latents whose decision did not arrive although a later one did (the
+        node's ``/ob/delivery`` count of the same run, for one client);
+        ``awaiting`` latents have no answer yet."""
+        return {
+            "latents_sent": self.latents_sent,
+            "feedback_sent": self.feedback_sent,
+            "send_retries": self.send_retries,
+            "decisions_received": self.decisions_received,
+            "decisions_missing": self.decisions_missing,
+            "missing_seqs": list(self.missing_seqs[:100]),
+            "awaiting": len(self._pending),
+            "feedback_answers": self.feedback_answers,
+            "stray_decisions": self.stray_decisions,
+        }
+
+    def receive(self, limit: int | None = None) -> list[DecisionMsg]:
+        """Every decision waiting now, or at most ``limit`` (copies), counted by :meth:`delivery`."""
+        out: list[DecisionMsg] = list(self._inbox)
+        self._inbox.clear()
+        while limit is None or len(out) < limit:
             sample = self.decision_sub.receive()
             if sample is None:
                 return out
-            out.append(DecisionMsg.from_buffer_copy(sample.payload().contents))
+            d = DecisionMsg.from_buffer_copy(sample.payload().contents)
+            self._count(d)
+            out.append(d)
+        return out
 
     def wait_decisions(self, count: int, timeout_s: float = 30.0) -> list[DecisionMsg]:
         """Blocks (on the decision event, bounded) until ``count`` decisions arrived."""
@@ -251,9 +349,13 @@ class Services:
         return got
 
     def wait_decision(self, seq: int, timeout_s: float = 30.0) -> DecisionMsg:
-        """The decision for latent ``seq`` (skipping answers to feedback, reject codes >= 100)."""
+        """The decision for latent ``seq`` (skipping answers to feedback, reject codes >= 100,
+        and other seqs, which :meth:`delivery` counts); decisions that arrived after it
+        are kept for the next call."""
         deadline = time.monotonic() + timeout_s
         while True:
-            for d in self.wait_decisions(1, max(deadline - time.monotonic(), 0.001)):
+            got = self.wait_decisions(1, max(deadline - time.monotonic(), 0.001))
+            for i, d in enumerate(got):
                 if d.seq == seq and not (d.verdict == VERDICT_REJECTED and d.reject_code >= 100):
+                    self._inbox.extend(got[i + 1 :])
                     return d
