@@ -49,7 +49,7 @@ SIDE = np.array([0.0, 0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.075])
 
 def test_gripper_config(gripper: wrench.Gripper, tmp_path: pathlib.Path) -> None:
     d = gripper.to_dict()
-    assert d["max_opening_m"] == 0.08 and d["patch_rows"] == 3 and d["max_grip_force_n"] == 12.0
+    assert d["max_opening_m"] == 0.08 and d["patch_rows"] == 3 and d["max_grip_force_n"] == 20.0
     text = (REPO / "configs" / "gripper.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("pad_half_width_m = 0.011", "pad_half_width_m = -1.0"))

@@ -109,7 +109,7 @@ fn config_errors_name_file_and_field() {
         ("max_opening_m = 0.08", "max_opening_m = -0.08", "gripper.max_opening_m"),
         ("pad_compliance_m = 0.001", "", "contact.pad_compliance_m"),
         ("patch_rows = 3", "patch_rows = 0", "contact.patch_rows"),
-        ("max_grip_force_n = 12.0", "max_grip_force_n = \"strong\"", "gripper.max_grip_force_n"),
+        ("max_grip_force_n = 20.0", "max_grip_force_n = \"strong\"", "gripper.max_grip_force_n"),
         ("jaw_depth_m = 0.045", "jaw_depth_m = 0.001", "gripper.jaw_depth_m"),
     ];
     for (from, to, field) in cases {
@@ -135,5 +135,5 @@ fn repository_config_loads() {
     let g = gripper();
     assert_eq!(g.max_opening_m, 0.08);
     assert_eq!((g.patch_rows, g.patch_cols), (3, 3));
-    assert_eq!(g.max_grip_force_n, 12.0);
+    assert_eq!(g.max_grip_force_n, 20.0);
 }

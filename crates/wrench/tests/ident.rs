@@ -109,7 +109,7 @@ fn bad_options_and_outputs_are_typed() {
 /// orthonormal and annihilated by J_N, and that rank + nullity = 14.
 #[test]
 fn cube_kernel_contains_the_symmetry_directions() {
-    // A 70 N hand (the repository's gripper grips with 12 N): the grip holds this 0.4 kg cube
+    // A 70 N hand (the repository's gripper grips with 20 N): the grip holds this 0.4 kg cube
     // with margin, so the quasi-static slip stays 0 and only the contact symmetries are tested.
     let mut g = gripper();
     g.max_grip_force_n = 70.0;
