@@ -25,6 +25,7 @@ scenes given the calibration).
 from __future__ import annotations
 
 import json
+import math
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -176,16 +177,71 @@ def single_box_mask(fold: Fold, ds: Dataset) -> npt.NDArray[np.bool_]:
 # ---------------------------------------------------------------------------
 
 
-def ferrari_canny(fold: Fold, gripper: Path | None = None) -> tuple[F64, float]:
+NOMINAL_LOG_FRICTION = math.log(0.8)
+"""The friction a perception pipeline would assume: the scene prior's median (docs/sim.md)."""
+
+
+def reconstructed_state(state: F64) -> F64:
+    """The state a reconstruct-then-plan pipeline knows: the fitted box, nominal friction and the
+    box centre as centre of mass (the true mass is kept: the Ferrari-Canny epsilon ignores it)."""
+    out = np.array(state, dtype=np.float64, copy=True)
+    out[..., 9] = NOMINAL_LOG_FRICTION
+    out[..., 11:14] = 0.0
+    return out
+
+
+def _gripper(gripper: Path | None) -> Any:
+    wr = outcome_bottleneck.wrench
+    return wr.Gripper.load(gripper if gripper is not None else wr.Gripper.repository_default_path())
+
+
+def ferrari_canny(fold: Fold, gripper: Path | None = None, reconstructed: bool = False) -> tuple[F64, float]:
     """The analytic Ferrari-Canny score of every candidate on the fitted box, computed by
     the wrench crate from the fold's state and actions (a miss scores 0, as in the
-    dataset), and the largest absolute difference to the dataset's ``margin`` column."""
-    wr = outcome_bottleneck.wrench
-    grip = wr.Gripper.load(gripper if gripper is not None else wr.Gripper.repository_default_path())
-    got = wr.evaluate(fold.state.astype(np.float64), fold.actions.astype(np.float64), grip)
+    dataset), and the largest absolute difference to the dataset's ``margin`` column.
+    ``reconstructed``: on :func:`reconstructed_state` (the difference is then to the true-state
+    margin, a measure of what friction and centre of mass change)."""
+    state = fold.state.astype(np.float64)
+    if reconstructed:
+        state = reconstructed_state(state)
+    got = outcome_bottleneck.wrench.evaluate(state, fold.actions.astype(np.float64), _gripper(gripper))
     margin = np.nan_to_num(np.asarray(got["margin"], dtype=np.float64), nan=0.0)
     diff = float(np.max(np.abs(margin - fold.margin.astype(np.float64)))) if margin.size else 0.0
     return margin, diff
+
+
+def touches_box(fold: Fold, gripper: Path | None = None) -> npt.NDArray[np.bool_]:
+    """(S, N_a): the analytic tier finds pad contacts on the fitted box (miss code 0)."""
+    got = outcome_bottleneck.wrench.evaluate(
+        fold.state.astype(np.float64), fold.actions.astype(np.float64), _gripper(gripper)
+    )
+    out: npt.NDArray[np.bool_] = np.asarray(got["miss"]) == 0
+    return out
+
+
+def exact_l1_inradius(fold: Fold, scene_idx: IntArray, gripper: Path | None = None) -> F64:
+    """(len(scene_idx), N_a): the exact Ferrari-Canny L1 epsilon (the distance from the origin
+    to the nearest facet of the convex hull of the primitive wrenches, by qhull; 0 when the
+    origin is outside or the set is degenerate, and on a miss) on the fitted box and the true
+    state. Offline only (milliseconds per grasp): the study runs it on a subsample."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    wr = outcome_bottleneck.wrench
+    grip = _gripper(gripper)
+    out = np.zeros((len(scene_idx), fold.n_cand))
+    for r, i in enumerate(scene_idx):
+        x = fold.state[i].astype(np.float64)
+        for j in range(fold.n_cand):
+            w, miss = wr.wrenches(x, fold.actions[i, j].astype(np.float64), grip)
+            w = np.asarray(w, dtype=np.float64)
+            if miss != 0 or w.shape[0] < 7:
+                continue
+            try:
+                eq = ConvexHull(w).equations  # n . x + b <= 0 inside, |n| = 1
+            except QhullError:
+                continue
+            out[r, j] = max(0.0, float(-eq[:, 6].max()))
+    return out
 
 
 # ---------------------------------------------------------------------------

@@ -3,17 +3,24 @@ geosplit and perobject.)
 
 On the test fold, every method scores the same candidates: ours (the bundle's
 mixture s through the Rust head), the analytic Ferrari-Canny epsilon on the
-fitted box (recomputed by the wrench crate from the fold's state and actions; a
-miss scores 0, as the dataset's ``margin``), random and majority
+fitted box in three columns: the paper's support-function epsilon on the true
+state (recomputed by the wrench crate from the fold's state and actions; a miss
+scores 0, as the dataset's ``margin``), the same on the *reconstructed* state
+(nominal friction, the box centre as centre of mass: what a perception
+pipeline knows), and the exact L1 inradius of the wrench hull (qhull, offline,
+on a seeded subsample of :data:`EXACT_SCENES` test scenes); random and majority
 (:func:`obtrain.score.baseline_scores`) and, when the study trained it, the
 privileged-state MLP (variant run ``privileged-state``). Each gets pooled and
 within-scene AUC, best-threshold accuracy and top-1 success with
-scene-clustered intervals, overall and split into single-box and curved objects;
-per-object base rates and AUCs feed Fig. perobject.
+scene-clustered intervals, overall and split into single-box and curved objects,
+and again restricted to the candidates whose pads touch the fitted box (the
+analytic tier's miss code 0), which separates the proxy's error from missing the
+box; per-object base rates and AUCs feed Fig. perobject.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +32,7 @@ from obtrain.experiments.common import (
     ExperimentInputError,
     corpus_info,
     dataset,
+    exact_l1_inradius,
     ferrari_canny,
     figure_path,
     method_report,
@@ -33,6 +41,7 @@ from obtrain.experiments.common import (
     resolve_bundle,
     scores,
     single_box_mask,
+    touches_box,
     variant_run,
     write_results,
 )
@@ -41,6 +50,8 @@ from obtrain.score import baseline_scores
 
 EXPERIMENT = "E1"
 FIGURES = ("geosplit", "perobject")
+EXACT_SCENES = 40
+"""Test scenes (drawn with ``random_seed``) on which the exact L1 inradius is computed."""
 
 
 def method_scores(run: Path, data: Path, out: Path, cfg: EvalConfig) -> dict[str, F64]:
@@ -51,9 +62,11 @@ def method_scores(run: Path, data: Path, out: Path, cfg: EvalConfig) -> dict[str
     bundle = resolve_bundle(run, out / "_cache")
     fold, s, _ = scores(bundle, data, "test", cfg)
     fc, _ = ferrari_canny(fold)
+    fc_rec, _ = ferrari_canny(fold, reconstructed=True)
     got: dict[str, F64] = {
         "ours": s,
         "ferrari_canny": fc,
+        "ferrari_canny_reconstructed": fc_rec,
         "random": baseline_scores("random", ds.folds["train"], fold, cfg.random_seed),
         "majority": baseline_scores("majority", ds.folds["train"], fold, cfg.random_seed),
     }
@@ -76,11 +89,40 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         "curved": np.flatnonzero(~box),
     }
     sub = {g: fold.select(idx) for g, idx in groups.items()}
+    touch = touches_box(fold)
+    touching = replace(fold, executable=fold.executable & touch)
+    sub_touch = {g: touching.select(idx) for g, idx in groups.items()}
     reports: dict[str, dict[str, Any]] = {}
+    reports_touch: dict[str, dict[str, Any]] = {}
     for name, s in methods.items():
         reports[name] = {
             g: method_report(s[idx], sub[g], cfg, f"{EXPERIMENT}/{name}/{g}") for g, idx in groups.items()
         }
+        reports_touch[name] = {
+            g: method_report(s[idx], sub_touch[g], cfg, f"{EXPERIMENT}/{name}/{g}/touching")
+            for g, idx in groups.items()
+        }
+
+    rng = np.random.default_rng(cfg.random_seed)
+    exact_idx = np.sort(rng.choice(fold.n_scenes, size=min(EXACT_SCENES, fold.n_scenes), replace=False))
+    exact_fold = fold.select(exact_idx)
+    exact_scores = {
+        name: methods[name][exact_idx] for name in ("ours", "ferrari_canny", "ferrari_canny_reconstructed")
+    }
+    exact_scores["exact_l1_inradius"] = exact_l1_inradius(fold, exact_idx)
+    exact = {
+        "n_scenes": int(exact_idx.size),
+        "n_executable_pairs": int(exact_fold.executable.sum()),
+        "scene_seed": cfg.random_seed,
+        "methods": {
+            name: method_report(sc, exact_fold, cfg, f"{EXPERIMENT}/{name}/exact-subsample")
+            for name, sc in exact_scores.items()
+        },
+        "rank_correlation_support_vs_exact": _spearman(
+            exact_scores["ferrari_canny"][exact_fold.executable],
+            exact_scores["exact_l1_inradius"][exact_fold.executable],
+        ),
+    }
 
     per_object: list[dict[str, Any]] = []
     for obj in objects_table(ds):
@@ -116,10 +158,21 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         "base_success_rate": float(fold.success[fold.executable].mean()),
         "ferrari_canny_vs_dataset_margin_max_abs_diff": fc_diff,
         "methods": reports,
+        "touching_pairs": int((fold.executable & touch).sum()),
+        "methods_touching": reports_touch,
+        "exact_subsample": exact,
         "per_object": per_object,
         "figures": [f"{name}.png" for name in FIGURES],
     }
     return write_results(out, EXPERIMENT, result)
+
+
+def _spearman(a: F64, b: F64) -> float | None:
+    from scipy.stats import spearmanr
+
+    if a.size < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return None
+    return float(spearmanr(a, b).statistic)
 
 
 def _err(est: dict[str, Any]) -> tuple[float, float, float]:

@@ -173,6 +173,43 @@ def _e1(d: dict[str, Any]) -> list[str]:
         rows,
     )
     lines += ["![geosplit](RES/geosplit.png) ![perobject](RES/perobject.png)", ""]
+    lines += _e1_epsilon(d)
+    return lines
+
+
+def _e1_epsilon(d: dict[str, Any]) -> list[str]:
+    """Three epsilon columns (true state, reconstructed state, exact L1 inradius) and the rows
+    restricted to candidates that touch the fitted box (results written before these existed
+    have neither, and the page says so)."""
+    if "methods_touching" not in d or "exact_subsample" not in d:
+        return ["(E1 written before the three epsilon columns: rerun E1 for them)", ""]
+    m, t = d["methods"], d["methods_touching"]
+    names = [n for n in ("ferrari_canny", "ferrari_canny_reconstructed", "ours") if n in m]
+    rows = [
+        [
+            name,
+            _f(m[name]["all"]["pooled_auc"]),
+            _f(m[name]["all"]["within_auc"]),
+            _f(t[name]["all"]["pooled_auc"]),
+            _f(t[name]["all"]["within_auc"]),
+        ]
+        for name in names
+    ]
+    lines = [
+        f"**E1, epsilon columns** (all executable pairs; pairs whose pads touch the fitted box: "
+        f"{d['touching_pairs']} of {d['n_executable_pairs']})",
+        "",
+    ]
+    lines += _table(["predictor", "pooled", "within", "pooled (touching)", "within (touching)"], rows)
+    e = d["exact_subsample"]
+    rows = [[name, _f(r["pooled_auc"]), _f(r["within_auc"])] for name, r in e["methods"].items()]
+    lines += [
+        f"**E1, exact L1 inradius** (qhull, {e['n_scenes']} test scenes drawn with seed {e['scene_seed']}, "
+        f"{e['n_executable_pairs']} executable pairs; Spearman rank correlation of the support-function "
+        f"epsilon with the exact one {_f(e['rank_correlation_support_vs_exact'])})",
+        "",
+    ]
+    lines += _table(["predictor", "pooled", "within"], rows)
     return lines
 
 
