@@ -59,7 +59,21 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--node-log", default=None, help="MCAP log of the spawned node")
     c.add_argument("--out", default=None, help="write the summary and per-scene records as JSON")
     c.add_argument("--timeout", type=float, default=30.0, help="bounded waits, seconds (default 30)")
-    c.add_argument("--threads", type=int, default=1, help="torch threads of the encoder (default 1)")
+    c.add_argument(
+        "--threads",
+        "--torch-threads",
+        dest="threads",
+        type=int,
+        default=1,
+        help="torch threads of the encoder (default 1)",
+    )
+    c.add_argument(
+        "--encoder-path",
+        default="auto",
+        choices=["auto", "eager", "fp32", "fp32-cl", "bf16", "bf16-cl"],
+        help="the encoder's inference path (obtrain.infer; default auto: the fastest measured at start, "
+        "bf16 only on a CPU with native bf16)",
+    )
     c.add_argument("--quiet", action="store_true", help="no per-scene lines on stderr")
     c.add_argument(
         "--probe-feedback",
@@ -93,6 +107,7 @@ def _closed_loop(args: argparse.Namespace) -> None:
             threads=args.threads,
             progress=not args.quiet,
             probe_feedback=args.probe_feedback,
+            encoder_path=args.encoder_path,
         )
     except (ClosedLoopError, ValueError) as e:
         raise ConfigError(str(e)) from None

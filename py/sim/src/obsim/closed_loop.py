@@ -111,6 +111,21 @@ class SceneRecord:
     covered: bool | None = None
     feedback_seq: int | None = None
     latency_ms: list[float] = field(default_factory=list)
+    """Per latent: publish to decision received (the round trip through the node), ms."""
+    render_ms: list[float] = field(default_factory=list)
+    """Per render call (the first view set, then each sensed view): the simulator's, ms."""
+    preprocess_ms: list[float] = field(default_factory=list)
+    """Per latent: u8/metres views to the encoder's input tensor, ms."""
+    encode_ms: list[float] = field(default_factory=list)
+    """Per latent: the encoder forward to (mu, logvar) as floats, ms."""
+    encoder_path: list[str] = field(default_factory=list)
+    """Per latent: the inference path that encoded it (``obtrain.infer``)."""
+    cycle_ms: list[float] = field(default_factory=list)
+    """Per latent: preprocess start to decision received (preprocess + encode + message + round trip)."""
+    node_ms: list[float] = field(default_factory=list)
+    """Per latent: the node's own receive to publish, from its MCAP log (empty without the log)."""
+    execute_ms: float | None = None
+    """The grasp rollout in the simulator, ms (acted scenes)."""
 
 
 def covered(success: bool, s: float, q_hat: float, protocol: str = "one-per-scene") -> bool:
@@ -178,11 +193,17 @@ class ClosedLoop:
         node_candidates: bool = False,
         timeout_s: float = 30.0,
         probe_feedback: bool = False,
+        encoder_path: str = "eager",
     ) -> None:
+        """``encoder_path``: ``eager`` (the module as loaded), another path of
+        ``obtrain.infer.PATHS``, or ``auto`` (measured at start for the first view set and the set
+        after one sensed view, at the current torch thread count; ``obsim closed-loop``'s
+        default)."""
         import torch
 
         from obsim.generate import SceneGenerator
         from obtrain.encoder import load_encoder
+        from obtrain.infer import SensorEncoder
 
         self.cfg = cfg
         self.seed = seed
@@ -202,6 +223,12 @@ class ClosedLoop:
         if not 1 <= views <= cfg.camera.count:
             raise ClosedLoopError(f"--views must be in 1..={cfg.camera.count}, got {views}")
         self.views = views
+        counts = [views] + ([views + 1] if views < cfg.camera.count else [])
+        self.sensor = SensorEncoder.create(self.encoder, counts, encoder_path)
+        #: Stage times (ms) and path of the last :meth:`encode`.
+        self.last_preprocess_ms = math.nan
+        self.last_encode_ms = math.nan
+        self.last_path = ""
         cal = bundle / "calibration.json"
         self.protocol = (
             str(json.loads(cal.read_text()).get("protocol", "one-per-scene")) if cal.exists() else ""
@@ -218,18 +245,16 @@ class ClosedLoop:
     ) -> tuple[list[float], list[float]]:
         """(mu, logvar) of q(z | view set): rgb (V, H, W, 3) u8, depth (V, H, W) metres, rendered
         from the ring cameras ``cams``; a camera listed twice is fused once
-        (``obtrain.encoder.view_set_mask``, the same rule as E6's look-ahead)."""
-        from obtrain.encoder import POINT_LOGVAR, view_set_mask
+        (``obtrain.encoder.view_set_mask``, the same rule as E6's look-ahead). The sensor's
+        inference path (``self.sensor``, ``obtrain.infer``) preprocesses and encodes; the stage
+        times land in ``last_preprocess_ms`` / ``last_encode_ms``."""
+        from obtrain.encoder import view_set_mask
 
-        torch = self._torch
-        x = torch.from_numpy(np.ascontiguousarray(rgb)).float().div_(255.0).permute(0, 3, 1, 2)
-        d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[:, None]
-        obs = torch.cat([x, d], dim=1)[None]
-        with torch.no_grad():
-            mu, logvar = self.encoder(obs, view_set_mask([cams]))
-        if self.encoder.point_estimate:
-            logvar = torch.full_like(logvar, POINT_LOGVAR)
-        return [float(a) for a in mu[0].tolist()], [float(b) for b in logvar[0].tolist()]
+        mu, logvar = self.sensor.encode(rgb, depth, view_set_mask([cams]))
+        self.last_preprocess_ms = self.sensor.last_preprocess_ms
+        self.last_encode_ms = self.sensor.last_encode_ms
+        self.last_path = self.sensor.last_path
+        return mu, logvar
 
     def _decide(
         self,
@@ -277,11 +302,18 @@ class ClosedLoop:
         sm.restore(qpos)
         sm.park_gripper()
         rec.views = list(range(self.views))
+        t_render = time.perf_counter()
         rgb, depth = sm.render_views(rec.views)
+        rec.render_ms.append(1e3 * (time.perf_counter() - t_render))
         flags = 0
         while True:
+            t_cycle = time.perf_counter()
             mu, logvar = self.encode(rgb, depth, rec.views)
+            rec.preprocess_ms.append(self.last_preprocess_ms)
+            rec.encode_ms.append(self.last_encode_ms)
+            rec.encoder_path.append(self.last_path)
             d = self._decide(rec, mu, logvar, cand, flags)
+            rec.cycle_ms.append(1e3 * (time.perf_counter() - t_cycle))
             if int(d.verdict) != VERDICT_SENSE:
                 break
             if len(rec.views) >= cfg.camera.count:
@@ -292,7 +324,9 @@ class ClosedLoop:
             cam = int(d.viewpoint) % cfg.camera.count
             sm.restore(qpos)
             sm.park_gripper()
+            t_render = time.perf_counter()
             r1, d1 = sm.render_views([cam])
+            rec.render_ms.append(1e3 * (time.perf_counter() - t_render))
             rec.views.append(cam)
             rgb, depth = np.concatenate([rgb, r1]), np.concatenate([depth, d1])
             flags = SENSE_RESPONSE  # the next latent answers this sense verdict
@@ -310,7 +344,9 @@ class ClosedLoop:
                 action = actions[int(d.action_index)].astype(np.float64)
             else:
                 action = np.array(list(d.action), dtype=np.float64)
+            t_exec = time.perf_counter()
             result = ex.rollout(qpos, action)
+            rec.execute_ms = 1e3 * (time.perf_counter() - t_exec)
             analytic = wrench.evaluate(state[None], action[None, None], gen.wrench_gripper)
             margin = float(
                 np.nan_to_num(np.asarray(analytic["margin"], dtype=np.float64).ravel()[0], nan=0.0)
@@ -327,8 +363,60 @@ class ClosedLoop:
         return rec
 
 
+#: The closed loop's stage table: summary key stem, printed label. ``<stem>_p50`` / ``_p99`` are in
+#: the summary (None without samples), ``stage_n[<stem>]`` the sample count. Per latent unless named.
+STAGES: tuple[tuple[str, str], ...] = (
+    ("render_ms", "render (simulator, per render call)"),
+    ("preprocess_ms", "preprocess"),
+    ("encode_ms", "encode"),
+    ("round_trip_ms", "publish to decision received"),
+    ("node_recv_to_publish_ms", "  node receive to publish (its log)"),
+    ("execute_ms", "execute (simulator, per acted scene)"),
+    ("cycle_ms", "cycle: preprocess to decision received"),
+)
+
+
+def _stage_samples(records: list[SceneRecord]) -> dict[str, list[float]]:
+    return {
+        "render_ms": [x for r in records for x in r.render_ms],
+        "preprocess_ms": [x for r in records for x in r.preprocess_ms],
+        "encode_ms": [x for r in records for x in r.encode_ms],
+        "round_trip_ms": [x for r in records for x in r.latency_ms],
+        "node_recv_to_publish_ms": [x for r in records for x in r.node_ms],
+        "execute_ms": [r.execute_ms for r in records if r.execute_ms is not None],
+        "cycle_ms": [x for r in records for x in r.cycle_ms],
+    }
+
+
+def node_recv_to_publish_ms(log: Path) -> dict[int, float]:
+    """Latent seq -> the node's receive-to-publish time (ms) of its decision, from the
+    ``/ob/decision`` records of an MCAP log (``timing.latency_ns``). Needs the ``mcap``
+    package (requirements-dev.txt); without it, or a log that cannot be read, returns what was
+    read before the problem (a log still being written ends early)."""
+    try:
+        from mcap.records import Channel, Message
+        from mcap.stream_reader import StreamReader
+    except ImportError:
+        return {}
+    out: dict[int, float] = {}
+    channels: dict[int, str] = {}
+    try:
+        with log.open("rb") as f:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message) and channels.get(rec.channel_id) == "/ob/decision":
+                    d = json.loads(rec.data)
+                    timing = d.get("timing") or {}
+                    if "latency_ns" in timing and "seq" in d:
+                        out[int(d["seq"])] = 1e-6 * float(timing["latency_ns"])
+    except Exception:
+        pass
+    return out
+
+
 def summarise(records: list[SceneRecord], protocol: str = "one-per-scene") -> dict[str, Any]:
-    """The closed loop's rates (None where a rate has no denominator)."""
+    """The closed loop's rates (None where a rate has no denominator) and its stage table."""
     n = len(records)
     acted = [r for r in records if r.verdict == "act"]
     abstained = [r for r in records if r.verdict == "abstain"]
@@ -356,7 +444,26 @@ def summarise(records: list[SceneRecord], protocol: str = "one-per-scene") -> di
         "final_alpha_t": records[-1].alpha_t if records else None,
         "round_trip_ms_p50": float(np.percentile(lat, 50)) if lat else None,
         "round_trip_ms_p99": float(np.percentile(lat, 99)) if lat else None,
+        **stage_summary(records),
     }
+
+
+def stage_summary(records: list[SceneRecord]) -> dict[str, Any]:
+    """p50/p99 of every stage of :data:`STAGES` (``<stem>_p50``, ``<stem>_p99``), the sample
+    counts (``stage_n``) and the encoder paths used (``encoder_paths``: path -> latents)."""
+    out: dict[str, Any] = {}
+    samples = _stage_samples(records)
+    for stem, _ in STAGES:
+        xs = samples[stem]
+        out[f"{stem}_p50"] = float(np.percentile(xs, 50)) if xs else None
+        out[f"{stem}_p99"] = float(np.percentile(xs, 99)) if xs else None
+    out["stage_n"] = {stem: len(samples[stem]) for stem, _ in STAGES}
+    paths: dict[str, int] = {}
+    for r in records:
+        for p in r.encoder_path:
+            paths[p] = paths.get(p, 0) + 1
+    out["encoder_paths"] = paths
+    return out
 
 
 def client_buffer(node_config: Path | None) -> int:
@@ -402,7 +509,23 @@ def summary_text(s: dict[str, Any]) -> str:
             f"{d.get('decisions_missing')} missing (node: {_fmt(d.get('node_undelivered'))} undelivered), "
             f"{d.get('feedback_answers')} feedback answers, {d.get('send_retries')} send retries"
         )
-    return "\n".join(lines)
+    return "\n".join(lines + stage_table(s))
+
+
+def stage_table(s: dict[str, Any]) -> list[str]:
+    """The printed stage table (ms, p50 / p99 / n) of a summary with :func:`stage_summary`'s keys."""
+    if "stage_n" not in s:
+        return []
+    paths = ", ".join(f"{p} x{n}" for p, n in sorted(s.get("encoder_paths", {}).items())) or "n/a"
+    threads = s.get("torch_threads")
+    lines = [f"  stages (ms)  encoder path {paths}" + (f", torch threads {threads}" if threads else "")]
+    lines.append(f"    {'stage':<40} {'p50':>9} {'p99':>9} {'n':>6}")
+    for stem, label in STAGES:
+        lines.append(
+            f"    {label:<40} {_fmt(s.get(stem + '_p50')):>9} {_fmt(s.get(stem + '_p99')):>9} "
+            f"{s['stage_n'].get(stem, 0):>6}"
+        )
+    return lines
 
 
 def _json_safe(x: Any) -> Any:
@@ -432,8 +555,14 @@ def run_closed_loop(
     threads: int = 1,
     progress: bool = True,
     probe_feedback: bool = False,
+    encoder_path: str = "auto",
 ) -> dict[str, Any]:
-    """Runs the closed loop; returns ``{"summary", "scenes", ...}`` (also written to ``out``)."""
+    """Runs the closed loop; returns ``{"summary", "scenes", ...}`` (also written to ``out``).
+
+    ``encoder_path`` (``auto`` or a path of ``obtrain.infer.PATHS``) is chosen once at start, at
+    ``threads`` torch threads, and logged as one JSON line on stderr (``encoder_inference``, also
+    in the result). With a node log (``--spawn-node``, or ``node_log`` of a running node) each
+    latent's node receive-to-publish time is read back from it into the stage table."""
     import torch
 
     torch.set_num_threads(threads)
@@ -453,6 +582,7 @@ def run_closed_loop(
     records: list[SceneRecord] = []
     delivery: dict[str, Any] = {}
     protocol = ""
+    encoder_inference: dict[str, Any] = {}
     t0 = time.perf_counter()
     try:
         # The client's decision buffer matches the node's [node].buffer (docs/messages.md).
@@ -464,8 +594,21 @@ def run_closed_loop(
             raise ClosedLoopError(
                 f"{e}: start `decision-node run --prefix {prefix}` or pass --spawn-node"
             ) from None
-        loop = ClosedLoop(bundle, cfg, corpus, seed, svc, views, node_candidates, timeout_s, probe_feedback)
+        loop = ClosedLoop(
+            bundle,
+            cfg,
+            corpus,
+            seed,
+            svc,
+            views,
+            node_candidates,
+            timeout_s,
+            probe_feedback,
+            encoder_path=encoder_path,
+        )
         protocol = loop.protocol
+        encoder_inference = loop.sensor.choice.record()
+        print(json.dumps({"encoder_inference": encoder_inference}), file=sys.stderr, flush=True)
         try:
             for i in range(scenes):
                 records.append(loop.scene(i))
@@ -488,8 +631,16 @@ def run_closed_loop(
             node_rc, node_stderr = node.stop()
     if node is not None and node_rc != 0:
         raise ClosedLoopError(f"decision-node exited with status {node_rc}: {node_stderr.strip()}")
+    if node_log is not None and node_log.exists():
+        node_ms = node_recv_to_publish_ms(node_log)
+        for r in records:
+            r.node_ms = [node_ms[q] for q in r.latents if q in node_ms]
+    summary = summarise(records, protocol)
+    summary["torch_threads"] = threads
+    summary["encoder_path"] = encoder_inference["paths"].get(str(views))
+    summary["cpu_capability"] = encoder_inference["cpu"]["torch_cpu_capability"]
     result: dict[str, Any] = {
-        "summary": summarise(records, protocol),
+        "summary": summary,
         "seconds": time.perf_counter() - t0,
         "bundle": str(bundle),
         "prefix": prefix,
@@ -497,6 +648,7 @@ def run_closed_loop(
         "corpus": corpus,
         "views": views,
         "probe_feedback": probe_feedback,
+        "encoder_inference": encoder_inference,
         "node_log": str(node_log) if node_log is not None else None,
         "node_stderr": node_stderr.strip() or None,
         "scenes": [asdict(r) for r in records],
@@ -512,11 +664,15 @@ def run_closed_loop(
 
 
 __all__ = [
+    "STAGES",
     "ClosedLoop",
     "ClosedLoopError",
     "SceneRecord",
     "covered",
+    "node_recv_to_publish_ms",
     "run_closed_loop",
+    "stage_summary",
+    "stage_table",
     "summarise",
     "summary_text",
 ]
