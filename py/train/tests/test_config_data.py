@@ -53,7 +53,7 @@ def test_paper_config_is_the_paper() -> None:
         15,
         10,
         1.0,
-        "bf16",
+        "auto",  # bf16 where the device has native bf16 (obtrain.fit.resolve_speed), as the paper's GPU runs
         "marg",
     )
     assert (cfg.model.encoder, cfg.model.latent_dim, cfg.model.features) == ("resnet18", 64, 256)

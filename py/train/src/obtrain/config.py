@@ -99,7 +99,15 @@ def config_hash(config: object) -> str:
 
 ENCODER_KINDS = ("resnet18", "small_cnn", "mlp", "state_mlp")
 ESTIMATORS = ("marg", "post")
-AUTOCAST = ("bf16", "none")
+#: ``[train] autocast``: "auto" (bf16 where the device computes bf16 natively, fp32 elsewhere:
+#: obtrain.fit.resolve_speed), "bf16" (always), "none" (fp32).
+AUTOCAST = ("auto", "bf16", "none")
+#: ``[train] optimizer_impl``: torch's AdamW kernels: "fused" (one kernel over all parameters),
+#: "foreach" (multi-tensor ops), "loop" (one parameter at a time: torch's CPU default, the old path).
+OPTIMIZER_IMPLS = ("fused", "foreach", "loop")
+#: ``[train] host_sync``: "epoch" (loss sums and the finiteness check stay on the device; one
+#: host sync per epoch) or "step" (a host sync per step, the old path).
+HOST_SYNC = ("epoch", "step")
 #: ``[train] view_subsets``: "fixed" fuses the model's view set (``[model] views``) in every step;
 #: "random" fuses a seeded random non-empty subset of it per training scene (docs/training.md).
 VIEW_SUBSETS = ("fixed", "random")
@@ -172,6 +180,15 @@ class TrainConfig:
     the experiments always use the fixed set. ``importance_weights``: ``rho``
     (Algorithm 1) or ``none`` (every executable pair weighs the same, in training
     and in the validation distortions).
+
+    Speed options (none changes the objective; docs/training.md, "The CPU fast path"; each
+    default is the fast path, the other value today's old path): ``autocast`` ``auto``
+    (bf16 autocast of the forward where the CPU has native bf16, AVX512_BF16 or AMX, and the
+    encoder is a CNN; on CUDA where bf16 is supported; fp32 elsewhere; the loss is fp32
+    always), ``bf16`` or ``none``; ``channels_last`` (CNN weights and the assembled views in
+    NHWC memory); ``optimizer_impl`` (``fused``, ``foreach`` or ``loop``); ``host_sync``
+    (``epoch`` or ``step``); ``prefetch`` (the next batch assembled on a worker thread while
+    the current step runs).
     """
 
     epochs: int = 60
@@ -188,7 +205,7 @@ class TrainConfig:
     deterministic: bool = False
     constant_z: bool = False
     grad_clip: float = 1.0
-    autocast: str = "bf16"
+    autocast: str = "auto"
     seed: int = 0
     init_weights: str = ""
     exclude_objects: tuple[int, ...] = ()
@@ -196,6 +213,10 @@ class TrainConfig:
     val_samples_seed: int = 12345
     view_subsets: str = "fixed"
     importance_weights: str = "rho"
+    channels_last: bool = True
+    optimizer_impl: str = "fused"
+    host_sync: str = "epoch"
+    prefetch: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "exclude_objects", tuple(int(o) for o in self.exclude_objects))
@@ -209,6 +230,10 @@ class TrainConfig:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         if self.autocast not in AUTOCAST:
             raise ValueError(f"autocast must be one of {AUTOCAST}, got {self.autocast!r}")
+        if self.optimizer_impl not in OPTIMIZER_IMPLS:
+            raise ValueError(f"optimizer_impl must be one of {OPTIMIZER_IMPLS}, got {self.optimizer_impl!r}")
+        if self.host_sync not in HOST_SYNC:
+            raise ValueError(f"host_sync must be one of {HOST_SYNC}, got {self.host_sync!r}")
         for name in ("epochs", "batch_size", "samples"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")

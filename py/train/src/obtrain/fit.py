@@ -23,6 +23,12 @@ the loss by the all-reduced counts of scenes (those with an executable pair, who
 weights are self-normalised per scene) and of all scenes, so the averaged gradient
 equals the one-process gradient of the global batch. Rank 0 writes the run
 folder.
+
+Speed (docs/training.md, "The CPU fast path"): :func:`resolve_speed` turns the ``[train]``
+speed options into what runs (bf16 autocast only where the CPU has native bf16, detected
+by :func:`cpu_isa`) and the run folder records it (``config.json`` ``speed``, each metrics
+line's ``autocast``). None of the options changes a random draw: the batches, the eps and
+the view subsets are the same whatever the options and the thread count.
 """
 
 from __future__ import annotations
@@ -33,7 +39,9 @@ import os
 import platform
 import sys
 import time
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -145,14 +153,41 @@ class Batch:
     executable: torch.Tensor
 
 
+def observations_nhwc(fold: Fold, idx: npt.NDArray[np.int64], views: int) -> torch.Tensor:
+    """:meth:`Fold.observations` of an image fold assembled channels-last: the same values bit for
+    bit, shape (B, V, 4, H, W) with NHWC strides (each view is a ``torch.channels_last`` image),
+    built by numpy in one pass (u8 -> f32 / 255 and f16 -> f32 written in place; numpy
+    releases the GIL, so a prefetch thread overlaps it with the step)."""
+    assert fold.images is not None and fold.depth is not None
+    v = slice(None) if views <= 0 else slice(0, views)
+    rgb = fold.images[idx, v]
+    depth = fold.depth[idx, v]
+    out = np.empty((*rgb.shape[:4], 4), dtype=np.float32)
+    np.divide(rgb, np.float32(255.0), out=out[..., :3], dtype=np.float32)
+    out[..., 3] = depth
+    return torch.from_numpy(out).permute(0, 1, 4, 2, 3)
+
+
 def make_batch(
-    fold: Fold, idx: npt.NDArray[np.int64], views: int, state_input: bool, device: torch.device
+    fold: Fold,
+    idx: npt.NDArray[np.int64],
+    views: int,
+    state_input: bool,
+    device: torch.device,
+    channels_last: bool = False,
 ) -> Batch:
+    """The batch of scenes ``idx``; ``channels_last`` assembles image views NHWC
+    (:func:`observations_nhwc`, the same values)."""
+
     def t(a: npt.NDArray[Any]) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a[idx])).to(device)
 
+    if channels_last and fold.is_image and not state_input:
+        obs = observations_nhwc(fold, idx, views)
+    else:
+        obs = fold.observations(idx, views, state_input)
     return Batch(
-        obs=fold.observations(idx, views, state_input).to(device),
+        obs=obs.to(device),
         actions=t(fold.actions),
         success=t(fold.success),
         margin=t(fold.margin),
@@ -182,8 +217,114 @@ def build_model(config: FitConfig, view_shape: tuple[int, ...], init_weights: Pa
     return OutcomeModel(encoder, head, constant_z=config.train.constant_z)
 
 
-def _autocast(config: FitConfig, device: torch.device) -> torch.autocast:
-    enabled = config.train.autocast == "bf16"
+#: /proc/cpuinfo flags of native bf16 compute: AVX512_BF16 dot products, AMX bf16 tiles.
+NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+#: The /proc/cpuinfo flags recorded with a run and the benchmark (the ones that decide speed).
+ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "amx_bf16")
+#: Encoders for which ``autocast = "auto"`` picks bf16 on a native-bf16 CPU: the CNNs, whose
+#: convolutions run on AMX; the MLP encoders' small matmuls are faster in fp32 (docs/training.md).
+BF16_ENCODERS = ("resnet18", "small_cnn")
+#: The ``[train]`` values of today's (pre-fast-path) training loop, for ``--set`` and the benchmark.
+OLD_PATH: dict[str, object] = {
+    "channels_last": False,
+    "optimizer_impl": "loop",
+    "host_sync": "step",
+    "prefetch": False,
+}
+
+
+def cpu_isa(cpuinfo_text: str | None = None) -> dict[str, Any]:
+    """The CPU as the speed options see it: model name, torch's kernel capability, the
+    :data:`ISA_FLAGS` present, and ``native_bf16`` (a :data:`NATIVE_BF16_FLAGS` flag and oneDNN
+    reporting bf16 support). ``cpuinfo_text`` replaces /proc/cpuinfo (tests); a system without
+    it (not Linux) has no flags, so no native bf16."""
+    if cpuinfo_text is None:
+        try:
+            with open("/proc/cpuinfo") as f:
+                cpuinfo_text = f.read()
+        except OSError:
+            cpuinfo_text = ""
+    model, flags = "", set[str]()
+    for line in cpuinfo_text.splitlines():  # the first processor's lines
+        key, _, value = line.partition(":")
+        if key.strip() == "model name" and not model:
+            model = value.strip()
+        elif key.strip() == "flags" and not flags:
+            flags = set(value.split())
+    model = model or platform.processor() or "unknown"
+    try:
+        onednn_bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        onednn_bf16 = False
+    return {
+        "cpu": model,
+        "capability": torch.backends.cpu.get_cpu_capability(),
+        "flags": [f for f in ISA_FLAGS if f in flags],
+        "onednn_bf16": onednn_bf16,
+        "native_bf16": bool(flags & set(NATIVE_BF16_FLAGS)) and onednn_bf16,
+    }
+
+
+@dataclass(frozen=True)
+class Speed:
+    """What runs for the ``[train]`` speed options (:func:`resolve_speed`)."""
+
+    autocast: str  # "bf16" | "none": resolved
+    channels_last: bool
+    optimizer_impl: str
+    host_sync: str
+    prefetch: bool
+
+
+def resolve_speed(
+    config: FitConfig, device: torch.device, isa: dict[str, Any] | None = None
+) -> tuple[Speed, dict[str, Any]]:
+    """The speed options that run and the record of them (``config.json`` ``speed``).
+
+    ``autocast = "auto"`` is bf16 on CUDA where bf16 is supported, and on a CPU with native
+    bf16 (:func:`cpu_isa`) for the :data:`BF16_ENCODERS`; fp32 elsewhere. ``channels_last``
+    applies to the CNN encoders only (the MLPs have no images)."""
+    tc = config.train
+    cnn = config.model.encoder in BF16_ENCODERS
+    isa = cpu_isa() if isa is None and device.type == "cpu" else (isa or {})
+    if tc.autocast != "auto":
+        ac, why = tc.autocast, "as configured"
+    elif device.type == "cuda":
+        native = bool(torch.cuda.is_bf16_supported())
+        ac, why = ("bf16" if native else "none"), f"cuda bf16 supported: {native}"
+    elif not isa.get("native_bf16", False):
+        ac, why = "none", "no native bf16 on this CPU (avx512_bf16 / amx_bf16)"
+    elif not cnn:
+        ac, why = "none", f"encoder {config.model.encoder!r}: fp32 is faster for its small matmuls"
+    else:
+        ac, why = (
+            "bf16",
+            "native bf16 on this CPU: "
+            + ", ".join(f for f in NATIVE_BF16_FLAGS if f in isa.get("flags", [])),
+        )
+    speed = Speed(
+        autocast=ac,
+        channels_last=tc.channels_last and cnn,
+        optimizer_impl=tc.optimizer_impl,
+        host_sync=tc.host_sync,
+        prefetch=tc.prefetch,
+    )
+    record = {**asdict(speed), "autocast_requested": tc.autocast, "autocast_reason": why, "isa": isa}
+    return speed, record
+
+
+def make_optimizer(model: nn.Module, config: FitConfig, speed: Speed) -> torch.optim.AdamW:
+    """AdamW with the kernel of ``optimizer_impl`` (the same update; ``loop`` is torch's CPU default)."""
+    tc = config.train
+    fused = True if speed.optimizer_impl == "fused" else None
+    foreach = {"fused": None, "foreach": True, "loop": False}[speed.optimizer_impl]
+    return torch.optim.AdamW(
+        model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay, foreach=foreach, fused=fused
+    )
+
+
+def _autocast(speed: Speed, device: torch.device) -> torch.autocast:
+    enabled = speed.autocast == "bf16"
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
@@ -196,9 +337,14 @@ def predict(
     seed: int,
     batch_size: int = 256,
     device: torch.device | None = None,
+    speed: Speed | None = None,
 ) -> dict[str, Any]:
-    """Torch-side validation: mixture s (S, N_a), mu, logvar, and weighted D_j, R over the fold."""
+    """Torch-side validation: mixture s (S, N_a), mu, logvar, and weighted D_j, R over the fold.
+
+    ``speed``: the precision and layout (default: :func:`resolve_speed` of ``config``)."""
     device = device or torch.device("cpu")
+    if speed is None:
+        speed = resolve_speed(config, device)[0]
     model.eval()
     state_input = config.model.encoder == "state_mlp"
     deterministic = config.train.deterministic or config.train.constant_z
@@ -210,11 +356,11 @@ def predict(
     weights = LossWeights(1.0, 1.0, 1.0, 1.0)
     for start in range(0, fold.n_scenes, batch_size):
         idx = np.arange(start, min(start + batch_size, fold.n_scenes))
-        b = make_batch(fold, idx, config.model.views, state_input, device)
+        b = make_batch(fold, idx, config.model.views, state_input, device, speed.channels_last)
         eps = None
         if not deterministic:
             eps = torch.randn(len(idx), k, config.model.latent_dim, generator=gen).to(device)
-        with _autocast(config, device):
+        with _autocast(speed, device):
             out, mu, logvar = model(b.obs, b.actions, eps)
         out = out.float()
         s_all.append(torch.sigmoid(out[..., 0]).mean(dim=1).cpu())
@@ -249,10 +395,12 @@ def pair_weight_fold(fold: Fold, config: FitConfig) -> Fold:
 
 
 def validation_metrics(
-    model: OutcomeModel, fold: Fold, config: FitConfig, device: torch.device
+    model: OutcomeModel, fold: Fold, config: FitConfig, device: torch.device, speed: Speed | None = None
 ) -> dict[str, Any]:
     fold = pair_weight_fold(fold, config)
-    p = predict(model, fold, config, config.train.samples, config.train.val_samples_seed, device=device)
+    p = predict(
+        model, fold, config, config.train.samples, config.train.val_samples_seed, device=device, speed=speed
+    )
     s = p["s"]
     within, n_within = within_scene_auc(s, fold.success, fold.executable)
     return {
@@ -305,6 +453,55 @@ class FitResult:
     model: OutcomeModel
 
 
+@dataclass
+class _StepInput:
+    """One training step's inputs, assembled (possibly on the prefetch thread) before the step."""
+
+    step: int
+    batch: Batch
+    mask: torch.Tensor | None
+    eps: torch.Tensor | None
+    n_exec: int  # scenes of the global batch with an executable pair of positive weight
+    n_all: int  # scenes of the global batch
+
+
+def _prefetched(make: Callable[[int], _StepInput], n: int, enabled: bool) -> Iterator[_StepInput]:
+    """``make(0), ..., make(n - 1)`` in order; with ``enabled`` step i + 1 is assembled on one worker
+    thread while the caller runs step i (the items do not depend on the timing, only on i)."""
+    if not enabled:
+        for i in range(n):
+            yield make(i)
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="obtrain-prefetch") as pool:
+        fut: Future[_StepInput] = pool.submit(make, 0)
+        for i in range(n):
+            item = fut.result()
+            if i + 1 < n:
+                fut = pool.submit(make, i + 1)
+            yield item
+
+
+def _match_state_layout(optim: torch.optim.Optimizer) -> None:
+    """Gives every optimizer state tensor its parameter's memory format (a checkpoint written with
+    another ``channels_last`` setting resumes with the same values in this run's layout)."""
+    for group in optim.param_groups:
+        for param in group["params"]:
+            state = optim.state.get(param, {})
+            for key, value in list(state.items()):
+                if isinstance(value, torch.Tensor) and value.shape == param.shape:
+                    state[key] = torch.empty_like(param, dtype=value.dtype).copy_(value)
+
+
+def _diverged(epoch: int, step: int, parts: list[float], ckpt_path: Path) -> TrainingDiverged:
+    good = "none yet" if not ckpt_path.is_file() else f"{ckpt_path} (epoch {epoch - 1})"
+    names = ("loss", "D_succ", "D_margin", "D_slip", "R")
+    vals = ", ".join(f"{n}={float(v):.4g}" for n, v in zip(names, parts, strict=True))
+    return TrainingDiverged(
+        f"non-finite loss at epoch {epoch}, step {step + 1} ({vals}); training stopped, "
+        f"last good checkpoint kept: {good}. Lower train.lr or check the data."
+    )
+
+
 def fit(
     data: Path,
     config: FitConfig,
@@ -325,6 +522,7 @@ def fit(
         f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}" if torch.cuda.is_available() else "cpu"
     )
     tc = config.train
+    speed, speed_record = resolve_speed(config, device)
     if init_weights is None and tc.init_weights:
         init_weights = Path(tc.init_weights)
     ds = dataset if dataset is not None else load_dataset(data, ("train", "val"))
@@ -347,9 +545,11 @@ def fit(
     ckpt_path = out / CHECKPOINT
     model = build_model(config, view_shape, init_weights)
     model.to(device)
+    if speed.channels_last:
+        model.to(memory_format=torch.channels_last)
     history: list[dict[str, Any]] = []
     start_epoch = 1
-    optim = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    optim = make_optimizer(model, config, speed)
     if resume:
         if not ckpt_path.is_file():
             raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
@@ -360,6 +560,8 @@ def fit(
         for group in optim.param_groups:  # a resumed run may lower lr or extend epochs
             group["lr"] = tc.lr
             group["weight_decay"] = tc.weight_decay
+            group["foreach"], group["fused"] = optim.defaults["foreach"], optim.defaults["fused"]
+        _match_state_layout(optim)
         start_epoch = int(ckpt["epoch"]) + 1
         history = list(ckpt["history"])
     else:
@@ -380,6 +582,7 @@ def fit(
         "threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "python": platform.python_version(),
+        "speed": speed_record,
         "n_train_scenes": train.n_scenes,
         "n_val_scenes": val.n_scenes,
         "view_shape": list(view_shape),
@@ -399,6 +602,11 @@ def fit(
     weights_base = LossWeights(tc.beta_succ, tc.beta_margin, tc.beta_slip, 1.0)
     d = config.model.latent_dim
     n_batches = max(1, math.ceil(train.n_scenes / tc.batch_size))
+    # Scenes with an executable pair of positive weight (scene_weights' count), from the host arrays:
+    # the per-step totals need no device sync and no all-reduce (every rank holds the whole fold).
+    has_exec: npt.NDArray[np.bool_] = np.any((train.weight > 0) & train.executable, axis=1)
+    per_epoch = speed.host_sync == "epoch"
+    clip_foreach = True if speed.optimizer_impl != "loop" else None  # None: torch's default (the old path)
 
     bar = None
     if progress and rank == 0:
@@ -416,28 +624,52 @@ def fit(
             perm = torch.randperm(train.n_scenes, generator=perm_gen).numpy()
             sums = {"loss": 0.0, "D_succ": 0.0, "D_margin": 0.0, "D_slip": 0.0, "R": 0.0}
             n_steps = 0
-            for step in range(n_batches):
+
+            def assemble(
+                step: int,
+                epoch: int = epoch,
+                perm: npt.NDArray[np.int64] = perm,
+                sample: bool = not (point or warm),
+            ) -> _StepInput:
                 gidx = perm[step * tc.batch_size : (step + 1) * tc.batch_size]
                 bounds = np.linspace(0, len(gidx), world + 1).astype(int)
                 idx = gidx[bounds[rank] : bounds[rank + 1]]
-                b = make_batch(train, idx, config.model.views, state_input, device)
+                b = make_batch(train, idx, config.model.views, state_input, device, speed.channels_last)
                 mask = None
                 if tc.view_subsets == "random" and not state_input:
                     mask = random_view_mask(tc.seed, epoch, idx, int(b.obs.shape[1])).to(device)
                 eps = None
-                if not (point or warm):
+                if sample:
                     eps_gen = torch.Generator().manual_seed(_seed_for(tc.seed, PURPOSE_EPS, epoch, step))
                     eps_all = torch.randn(len(gidx), tc.samples, d, generator=eps_gen)
                     eps = eps_all[bounds[rank] : bounds[rank + 1]].to(device)
+                return _StepInput(step, b, mask, eps, int(has_exec[gidx].sum()), len(gidx))
+
+            # host_sync = "epoch": each step's (loss, D_*, R) stays on the device in this table,
+            # read (and all-reduced) once after the epoch; a non-finite row stops the run there,
+            # before the checkpoint is written.
+            table = torch.zeros(n_batches if per_epoch else 0, 5, dtype=torch.float64, device=device)
+            rows: list[int] = []
+            for item in _prefetched(assemble, n_batches, speed.prefetch):
+                step, b = item.step, item.batch
                 w_local, n_local = scene_weights(b.weight, b.executable)
-                totals = torch.tensor([float(n_local), float(len(idx))], dtype=torch.float64, device=device)
-                if world > 1:
-                    dist.all_reduce(totals)
-                if not totals[0] > 0:
-                    continue
-                w = w_local / totals[0].float()
-                with _autocast(config, device):
-                    out_t, mu, logvar = net(b.obs, b.actions, eps, mask)
+                if per_epoch:
+                    n_exec, n_all = item.n_exec, item.n_all
+                    if n_exec == 0:
+                        continue
+                    w = w_local / float(n_exec)
+                else:  # the old path: counts from the device, all-reduced per step
+                    totals = torch.tensor(
+                        [float(n_local), float(len(b.actions))], dtype=torch.float64, device=device
+                    )
+                    if world > 1:
+                        dist.all_reduce(totals)
+                    if not totals[0] > 0:
+                        continue
+                    w = w_local / totals[0].float()
+                    n_all = int(totals[1])
+                with _autocast(speed, device):
+                    out_t, mu, logvar = net(b.obs, b.actions, item.eps, item.mask)
                 terms = outcome_loss(
                     out_t,
                     b.success,
@@ -448,33 +680,44 @@ def fit(
                     None if point else logvar,
                     lw,
                     tc.estimator,
-                    batch_total=int(totals[1]),
+                    batch_total=n_all,
                     world_size=world,
                 )
                 parts = torch.stack(
                     [terms.total.detach(), *(terms.d[n].detach() for n in OUTCOMES), terms.rate.detach()]
                 ).double()
                 parts = parts / world
-                if world > 1:
-                    dist.all_reduce(parts)
-                if not bool(torch.isfinite(parts).all()):
-                    good = "none yet" if not ckpt_path.is_file() else f"{ckpt_path} (epoch {epoch - 1})"
-                    names = ("loss", "D_succ", "D_margin", "D_slip", "R")
-                    vals = ", ".join(f"{n}={float(v):.4g}" for n, v in zip(names, parts, strict=True))
-                    raise TrainingDiverged(
-                        f"non-finite loss at epoch {epoch}, step {step + 1} ({vals}); training stopped, "
-                        f"last good checkpoint kept: {good}. Lower train.lr or check the data."
-                    )
+                if per_epoch:
+                    table[step] = parts
+                    rows.append(step)
+                else:
+                    if world > 1:
+                        dist.all_reduce(parts)
+                    if not bool(torch.isfinite(parts).all()):
+                        raise _diverged(epoch, step, parts.tolist(), ckpt_path)
                 optim.zero_grad(set_to_none=True)
                 terms.total.backward()  # type: ignore[no-untyped-call]
-                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip, foreach=clip_foreach)
                 optim.step()
-                for key, v in zip(sums, parts.tolist(), strict=True):
-                    sums[key] += v
+                if not per_epoch:
+                    for key, v in zip(sums, parts.tolist(), strict=True):
+                        sums[key] += v
                 n_steps += 1
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix(epoch=epoch, loss=f"{float(parts[0]):.3f}")
+                    if not per_epoch:
+                        bar.set_postfix(epoch=epoch, loss=f"{float(parts[0]):.3f}")
+            if per_epoch:
+                if world > 1:
+                    dist.all_reduce(table)
+                values = table.tolist()  # the epoch's one host sync
+                for step in rows:
+                    if not all(math.isfinite(v) for v in values[step]):
+                        raise _diverged(epoch, step, values[step], ckpt_path)
+                    for key, v in zip(sums, values[step], strict=True):
+                        sums[key] += v
+                if bar is not None:
+                    bar.set_postfix(epoch=epoch, loss=f"{sums['loss'] / max(n_steps, 1):.3f}")
             train_time = time.perf_counter() - t0
             if rank == 0:
                 record: dict[str, Any] = {
@@ -485,8 +728,9 @@ def fit(
                     **{f"train_{k}": v / max(n_steps, 1) for k, v in sums.items()},
                     "train_seconds": train_time,
                     "samples_per_second": train.n_scenes / train_time if train_time > 0 else None,
+                    "autocast": speed.autocast,
                 }
-                record.update(validation_metrics(model, val, config, device))
+                record.update(validation_metrics(model, val, config, device, speed))
                 record = _finite_json(record)
                 history.append(record)
                 with (out / METRICS).open("a") as f:
@@ -497,7 +741,7 @@ def fit(
                         "fit_config": config.to_dict(),
                         "config_hash": config.hash(),
                         "view_shape": list(view_shape),
-                        "encoder_state": model.encoder.state_dict(),
+                        "encoder_state": {k: v.contiguous() for k, v in model.encoder.state_dict().items()},
                         "head_state": model.head.state_dict(),
                         "head_config": model.head.config.to_dict(),
                         "optimizer": optim.state_dict(),
