@@ -13,6 +13,7 @@ pub mod record;
 pub mod replay;
 pub mod rng;
 pub mod session;
+pub mod soak;
 
 pub use bundle::Bundle;
 pub use config::NodeConfig;

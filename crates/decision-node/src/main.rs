@@ -1,4 +1,4 @@
-//! `decision-node`: run, replay, inspect, bench (see the crate README).
+//! `decision-node`: run, replay, inspect, bench, soak (see the crate README).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -9,6 +9,7 @@ use decision_node::bench::{BenchOptions, bench};
 use decision_node::ipc::{ServeOptions, serve};
 use decision_node::log::read_log;
 use decision_node::replay::{inspect, replay};
+use decision_node::soak::{SoakOptions, soak};
 use decision_node::{Bundle, NodeConfig};
 
 #[derive(Parser)]
@@ -103,6 +104,50 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Soak test: start `run` as a child and drive it at a fixed rate with a
+    /// realistic mix; report RSS, log size, per-minute latency and counts
+    /// (exit 0 when every check passes, 1 when one fails).
+    Soak {
+        /// The bundle (default: tests/fixtures/bundle-tiny).
+        #[arg(long, default_value = "tests/fixtures/bundle-tiny")]
+        bundle: PathBuf,
+        /// Node config to start from (its prefix and log are replaced).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Minutes of traffic.
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
+        /// Seconds of traffic instead of minutes.
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Latents (decisions) per second.
+        #[arg(long, default_value_t = 500.0)]
+        rate: f64,
+        /// The node's MCAP log.
+        #[arg(long, default_value = "runs/soak/decisions.mcap")]
+        log: PathBuf,
+        /// Write the JSON report here too.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Fraction of malformed latents and feedback.
+        #[arg(long, default_value_t = 0.03)]
+        malformed: f64,
+        /// Fraction of acted decisions that get feedback.
+        #[arg(long, default_value_t = 0.9)]
+        feedback: f64,
+        /// Fraction of that feedback sent as PROBE feedback.
+        #[arg(long, default_value_t = 0.1)]
+        probe: f64,
+        /// Seed of the traffic mix.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// RSS and log-size sampling period, seconds.
+        #[arg(long, default_value_t = 5.0)]
+        sample_s: f64,
+        /// Keep the log (it is removed after a passing soak otherwise).
+        #[arg(long)]
+        keep_log: bool,
+    },
     /// Print the message layout (the content of schemas/messages.layout.json).
     Layout,
 }
@@ -196,6 +241,56 @@ fn real_main() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             }
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Soak {
+            bundle,
+            config,
+            minutes,
+            seconds,
+            rate,
+            log,
+            json,
+            malformed,
+            feedback,
+            probe,
+            seed,
+            sample_s,
+            keep_log,
+        } => {
+            quiet_iceoryx();
+            if !(rate > 0.0 && rate.is_finite()) {
+                bail!("--rate must be positive, got {rate}");
+            }
+            let opts = SoakOptions {
+                node_bin: std::env::current_exe().context("the decision-node binary")?,
+                bundle,
+                config: load_config(config.as_ref())?,
+                seconds: seconds.unwrap_or(60.0 * minutes),
+                rate,
+                log: log.clone(),
+                malformed,
+                feedback,
+                probe,
+                seed,
+                sample_every: std::time::Duration::from_secs_f64(sample_s.max(0.1)),
+                progress: true,
+            };
+            let report = soak(&opts)?;
+            let text = serde_json::to_string(&report)?;
+            println!("{text}");
+            if let Some(path) = json {
+                if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+                }
+                std::fs::write(&path, format!("{}\n", serde_json::to_string_pretty(&report)?))
+                    .with_context(|| path.display().to_string())?;
+            }
+            let pass = report["pass"] == true;
+            if pass && !keep_log {
+                let _ = std::fs::remove_file(&log);
+            }
+            eprintln!("soak {}: checks {}", if pass { "passed" } else { "FAILED" }, report["checks"]);
+            Ok(if pass { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Command::Layout => {
             println!("{}", serde_json::to_string_pretty(&decision_node::msg::layout())?);
