@@ -122,3 +122,34 @@ paper: setup
 clean:
 	cargo clean
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+
+# Hardening (issue 18, docs/hardening.md). Neither target is part of `make test`.
+#   make fuzz [FUZZ_S=60] [FUZZ_TARGETS="..."]  each cargo-fuzz target of fuzz/ for FUZZ_S seconds
+#                (nightly toolchain and cargo-fuzz; new inputs go to fuzz/corpus/, crashes to
+#                fuzz/artifacts/; the committed seeds are fuzz/seeds/)
+#   make soak [SOAK_MIN=30] [SOAK_RATE=500]  decision-node soak against a release node, report in runs/soak/
+.PHONY: fuzz soak
+
+FUZZ_S ?= 60
+FUZZ_TARGETS ?= latent_msg feedback_msg session bundle_dir calibration_json node_toml acquisition_json mcap_log
+FUZZ_FLAGS ?= -rss_limit_mb=2048 -timeout=20 -print_final_stats=1
+
+fuzz:
+	@command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
+	cd fuzz && for t in $(FUZZ_TARGETS); do \
+	  case $$t in node_toml) dict=dict/toml.dict;; mcap_log) dict=dict/mcap.dict;; \
+	    latent_msg|feedback_msg|session) dict=;; *) dict=dict/json.dict;; esac; \
+	  mkdir -p corpus/$$t artifacts/$$t; \
+	  echo "fuzz: $$t for $(FUZZ_S) s"; \
+	  CARGO_TARGET_DIR=target nice -n 5 cargo +nightly fuzz run $$t corpus/$$t seeds/$$t -- \
+	    -max_total_time=$(FUZZ_S) -artifact_prefix=artifacts/$$t/ $${dict:+-dict=$$dict} $(FUZZ_FLAGS); \
+	done
+
+SOAK_MIN ?= 30
+SOAK_RATE ?= 500
+
+soak:
+	cargo build --release -p decision-node
+	mkdir -p runs/soak
+	nice -n 5 target/release/decision-node soak --minutes $(SOAK_MIN) --rate $(SOAK_RATE) \
+	  --log runs/soak/decisions.mcap --json runs/soak/report.json > runs/soak/report.line

@@ -268,18 +268,39 @@ pub fn bytes_of<T: ZeroCopySend + Copy>(msg: &T) -> &[u8] {
     unsafe { std::slice::from_raw_parts((msg as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
 }
 
-/// A [`DecisionMsg`] from its 96 raw bytes.
-pub fn decision_from_bytes(bytes: &[u8]) -> Option<DecisionMsg> {
-    if bytes.len() != std::mem::size_of::<DecisionMsg>() {
+/// The three message types: `#[repr(C)]`, integers, floats and byte arrays
+/// only, so that every bit pattern of their size is a valid value.
+trait Pod: Copy + Default {}
+impl Pod for LatentMsg {}
+impl Pod for DecisionMsg {}
+impl Pod for FeedbackMsg {}
+
+fn pod_from_bytes<T: Pod>(bytes: &[u8]) -> Option<T> {
+    if bytes.len() != std::mem::size_of::<T>() {
         return None;
     }
-    let mut msg = DecisionMsg::default();
-    // SAFETY: the sizes match and every bit pattern is a valid DecisionMsg
-    // (integers and floats only).
+    let mut msg = T::default();
+    // SAFETY: the sizes match and every bit pattern is a valid `T` (see `Pod`).
     unsafe {
-        std::ptr::copy_nonoverlapping(bytes.as_ptr(), (&mut msg as *mut DecisionMsg).cast::<u8>(), bytes.len());
+        std::ptr::copy_nonoverlapping(bytes.as_ptr(), (&mut msg as *mut T).cast::<u8>(), bytes.len());
     }
     Some(msg)
+}
+
+/// A [`DecisionMsg`] from its 96 raw bytes.
+pub fn decision_from_bytes(bytes: &[u8]) -> Option<DecisionMsg> {
+    pod_from_bytes(bytes)
+}
+
+/// A [`LatentMsg`] from its 1448 raw bytes, as a subscriber would see them
+/// (any content: validation is the engine's, `decide.rs`).
+pub fn latent_from_bytes(bytes: &[u8]) -> Option<LatentMsg> {
+    pod_from_bytes(bytes)
+}
+
+/// A [`FeedbackMsg`] from its 40 raw bytes (any content, `pad` included).
+pub fn feedback_from_bytes(bytes: &[u8]) -> Option<FeedbackMsg> {
+    pod_from_bytes(bytes)
 }
 
 /// Size, alignment, type name and field offsets of the three messages, the
@@ -377,5 +398,11 @@ mod tests {
         }
         let d = DecisionMsg { seq: 7, s: 0.5, ..Default::default() };
         assert_eq!(decision_from_bytes(bytes_of(&d)), Some(d));
+        let l = LatentMsg { seq: 3, n_cand: 2, flags: 9, ..Default::default() };
+        assert_eq!(latent_from_bytes(bytes_of(&l)), Some(l));
+        let f = FeedbackMsg { decision_seq: 4, success: 1, pad: [1, 2, 3], ..Default::default() };
+        assert_eq!(feedback_from_bytes(bytes_of(&f)), Some(f));
+        assert_eq!(latent_from_bytes(&[0; 1447]), None);
+        assert_eq!(feedback_from_bytes(&[0; 41]), None);
     }
 }

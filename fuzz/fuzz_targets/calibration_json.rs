@@ -1,0 +1,14 @@
+//! Fuzz target `calibration_json`: `decision_node::harness::calibration_json` (docs/hardening.md).
+#![no_main]
+
+use std::sync::OnceLock;
+
+use decision_node::harness::{calibration_json, Fixture};
+use libfuzzer_sys::fuzz_target;
+
+static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+
+fuzz_target!(|data: &[u8]| {
+    let fx = FIXTURE.get_or_init(|| Fixture::new().expect("the harness fixture"));
+    calibration_json(fx, data);
+});
