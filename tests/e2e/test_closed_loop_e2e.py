@@ -57,6 +57,18 @@ def test_closed_loop_four_scenes_against_a_real_node(node_bin: Path, tmp_path: P
     for s in scenes:
         if s["verdict"] != "act":
             assert not s["executed"] and s["feedback_seq"] is None
+    # The always-act counterfactual: the head's argmax through the bindings with the node's K,
+    # seed and stream is the candidate whose s the node reports when it abstains.
+    always = [s for s in scenes if s["always_success"] is not None]
+    assert len(always) == sum(s["verdict"] in ("act", "abstain") and s["n_cand"] > 0 for s in scenes)
+    for s in always:
+        assert 0 <= s["argmax_index"] < s["n_cand"]
+        if s["verdict"] == "abstain":
+            assert abs(s["argmax_s"] - s["s"]) < 1e-6, (s["argmax_s"], s["s"])
+        if s["verdict"] == "act" and s["argmax_index"] == s["action_index"]:
+            assert s["always_success"] == s["success"]
+    assert summary["always_act_scenes"] == len(always)
+    assert summary["success_always_act"] == sum(bool(s["always_success"]) for s in always) / len(always)
     assert summary["acted"] == len(acted) and summary["feedback_sent"] == len(acted)
     assert summary["act_rate"] == len(acted) / SCENES
     assert summary["abstention_rate"] == (SCENES - len(acted)) / SCENES

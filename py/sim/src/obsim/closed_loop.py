@@ -60,6 +60,7 @@ from obsim.msg import (
     PROBE,
     QOS_BUFFER,
     SENSE_RESPONSE,
+    VERDICT_ABSTAIN,
     VERDICT_ACT,
     VERDICT_NAMES,
     VERDICT_SENSE,
@@ -126,6 +127,14 @@ class SceneRecord:
     """Per latent: the node's own receive to publish, from its MCAP log (empty without the log)."""
     execute_ms: float | None = None
     """The grasp rollout in the simulator, ms (acted scenes)."""
+    argmax_index: int = -1
+    """The head's argmax of s over all candidates for the final latent (-1 without candidates)."""
+    argmax_s: float | None = None
+    """Its s, through the bindings with the node's K, seed and stream: on abstain the node reports
+    the same candidate's s in its DecisionMsg."""
+    always_success: bool | None = None
+    """Counterfactual: the lift had the argmax been executed whatever the verdict (the same scene;
+    no feedback is sent for it). ``success`` when the node acted on that candidate."""
 
 
 def covered(success: bool, s: float, q_hat: float, protocol: str = "one-per-scene") -> bool:
@@ -194,6 +203,7 @@ class ClosedLoop:
         timeout_s: float = 30.0,
         probe_feedback: bool = False,
         encoder_path: str = "eager",
+        node_sampling: tuple[int, int] = (32, 0),
     ) -> None:
         """``encoder_path``: ``eager`` (the module as loaded), another path of
         ``obtrain.infer.PATHS``, or ``auto`` (measured at start for the first view set and the set
@@ -236,6 +246,12 @@ class ClosedLoop:
         self.gen = SceneGenerator(corpus, cfg)
         self._torch = torch
         self.seq = 0
+        from outcome_bottleneck import Head
+
+        #: The bundle's head through the bindings, for the always-act counterfactual: the node's
+        #: K and seed, the decision's seq as the sample stream (the node's s, docs/decision-node.md).
+        self.head = Head.load(bundle)
+        self.node_k, self.node_seed = node_sampling
 
     def close(self) -> None:
         self.gen.close()
@@ -309,6 +325,7 @@ class ClosedLoop:
         while True:
             t_cycle = time.perf_counter()
             mu, logvar = self.encode(rgb, depth, rec.views)
+            last_latent = (mu, logvar)
             rec.preprocess_ms.append(self.last_preprocess_ms)
             rec.encode_ms.append(self.last_encode_ms)
             rec.encoder_path.append(self.last_path)
@@ -359,6 +376,21 @@ class ClosedLoop:
                 feedback(int(d.seq), index, int(result.success), margin, result.slip_m, flags=fb_flags)
             )
             rec.feedback_seq = int(d.seq)
+        if n and int(d.verdict) in (VERDICT_ACT, VERDICT_ABSTAIN):
+            mix = self.head.mixture(
+                np.asarray(last_latent[0], dtype=np.float32),
+                np.asarray(last_latent[1], dtype=np.float32),
+                actions.astype(np.float32),
+                self.node_k,
+                self.node_seed,
+                stream=int(d.seq),
+            )
+            rec.argmax_index = int(np.argmax(mix.s))
+            rec.argmax_s = float(mix.s[rec.argmax_index])
+            if rec.executed and rec.argmax_index == rec.action_index:
+                rec.always_success = rec.success
+            else:
+                rec.always_success = ex.rollout(qpos, actions[rec.argmax_index].astype(np.float64)).success
         sm.park_gripper()
         return rec
 
@@ -422,6 +454,7 @@ def summarise(records: list[SceneRecord], protocol: str = "one-per-scene") -> di
     abstained = [r for r in records if r.verdict == "abstain"]
     rejected = [r for r in records if r.verdict == "rejected"]
     senses = sum(v == "sense" for r in records for v in r.verdicts)
+    always = [r for r in records if r.always_success is not None]
 
     def rate(k: int, m: int) -> float | None:
         return k / m if m else None
@@ -439,6 +472,8 @@ def summarise(records: list[SceneRecord], protocol: str = "one-per-scene") -> di
         "act_rate": rate(len(acted), n),
         "abstention_rate": rate(len(abstained), n),
         "success_when_acting": rate(sum(bool(r.success) for r in acted), len(acted)),
+        "success_always_act": rate(sum(bool(r.always_success) for r in always), len(always)),
+        "always_act_scenes": len(always),
         "empirical_coverage": rate(sum(bool(r.covered) for r in acted), len(acted)),
         "feedback_sent": sum(r.feedback_seq is not None for r in records),
         "final_alpha_t": records[-1].alpha_t if records else None,
@@ -464,6 +499,17 @@ def stage_summary(records: list[SceneRecord]) -> dict[str, Any]:
             paths[p] = paths.get(p, 0) + 1
     out["encoder_paths"] = paths
     return out
+
+
+def node_sampling(node_config: Path | None) -> tuple[int, int]:
+    """The node's latent samples per decision and seed: ``[decision].k`` and ``[node].seed`` of its
+    config (the defaults of configs/node.toml, 32 and 0, without one)."""
+    if node_config is None or not node_config.exists():
+        return 32, 0
+    import tomllib
+
+    raw = tomllib.loads(node_config.read_text())
+    return int(raw.get("decision", {}).get("k", 32)), int(raw.get("node", {}).get("seed", 0))
 
 
 def client_buffer(node_config: Path | None) -> int:
@@ -498,6 +544,8 @@ def summary_text(s: dict[str, Any]) -> str:
         f"  abstention rate     {_fmt(s['abstention_rate'])}  ({s['abstained']} scenes; "
         f"{s['rejected']} rejected)",
         f"  success when acting {_fmt(s['success_when_acting'])}",
+        f"  success always act  {_fmt(s.get('success_always_act'))}  (the head's argmax executed in every "
+        f"scene, {s.get('always_act_scenes')} scenes)",
         f"  empirical coverage  {_fmt(s['empirical_coverage'])}  (executed actions, {s['protocol']})",
         f"  final alpha_t       {_fmt(s['final_alpha_t'])}",
         f"  round trip ms       p50 {_fmt(s['round_trip_ms_p50'])}  p99 {_fmt(s['round_trip_ms_p99'])}",
@@ -605,6 +653,7 @@ def run_closed_loop(
             timeout_s,
             probe_feedback,
             encoder_path=encoder_path,
+            node_sampling=node_sampling(node_config or Path("configs/node.toml")),
         )
         protocol = loop.protocol
         encoder_inference = loop.sensor.choice.record()
