@@ -568,18 +568,34 @@ fn container(inp: &mut Input<'_>) -> Vec<(u8, Option<Vec<u8>>)> {
 const BUNDLE_NAMES: [&str; 6] =
     ["head.json", "head.safetensors", "acquisition.json", "acquisition.safetensors", CALIBRATION, "manifest.json"];
 
+/// The edits of a fuzzed folder: the first byte `m` picks the form. `m % 8 <
+/// n` (n = the number of names): the rest of the input is file `names[m % 8]`
+/// (so that a mutation inside one file keeps the file whole); `m % 8 == 6`:
+/// the file named by the next byte is removed; otherwise records `u8 file,
+/// u16 length, bytes` (length 0xffff removes) edit several files.
+fn folder_edits(inp: &mut Input<'_>, names: &[&str]) -> Vec<(String, Option<Vec<u8>>)> {
+    let name = |i: u8| names[usize::from(i) % names.len()].to_string();
+    let m = inp.u8() % 8;
+    if usize::from(m) < names.len() {
+        vec![(name(m), Some(inp.take(usize::MAX).to_vec()))]
+    } else if m == 6 {
+        vec![(name(inp.u8()), None)]
+    } else {
+        container(inp).into_iter().map(|(i, b)| (name(i), b)).collect()
+    }
+}
+
 /// Target `bundle_dir`: the fixture bundle with files replaced or removed by
-/// the input (records `u8 file, u16 length, bytes`; length 0xffff removes;
-/// without a replaced `manifest.json` the manifest is regenerated with the
-/// right hashes, so that the parsers behind the hash check are reached) and
-/// loaded by `Bundle::load`; a bundle that loads must serve one decision and
-/// one feedback.
+/// the input ([`folder_edits`] over head, weights, acquisition files,
+/// calibration, manifest; without a replaced `manifest.json` the manifest is
+/// regenerated with the right hashes, so that the parsers behind the hash
+/// check are reached) and loaded by `Bundle::load`; a bundle that loads must
+/// serve one decision and one feedback.
 pub fn bundle_dir(fx: &Fixture, data: &[u8]) {
     let mut inp = Input::new(data);
     let mut files = fx.files.clone();
     let mut no_manifest = false;
-    for (which, bytes) in container(&mut inp) {
-        let name = BUNDLE_NAMES[usize::from(which) % BUNDLE_NAMES.len()].to_string();
+    for (name, bytes) in folder_edits(&mut inp, &BUNDLE_NAMES) {
         no_manifest |= bytes.is_none() && name == outcome_head::bundle::MANIFEST;
         files.retain(|(n, _)| *n != name);
         if let Some(b) = bytes {
@@ -690,16 +706,14 @@ pub fn node_toml(fx: &Fixture, data: &[u8]) {
     }
 }
 
-/// Target `acquisition_json`: `acquisition.json` and `acquisition.safetensors`
-/// from the input (records as in [`bundle_dir`]: index 0 the JSON, 1 the
-/// weights, 2 `head.json`; the manifest regenerated) loaded by
-/// `outcome_head::Acquisition::load`; a regressor that loads must score
-/// every viewpoint of a latent, finite or with a typed error.
+/// Target `acquisition_json`: `acquisition.json`, `acquisition.safetensors`
+/// and `head.json` edited by the input ([`folder_edits`]; the manifest
+/// regenerated) loaded by `outcome_head::Acquisition::load`; a regressor that
+/// loads must score every viewpoint of a latent, finite or with a typed error.
 pub fn acquisition_json(fx: &Fixture, data: &[u8]) {
     let mut inp = Input::new(data);
     let mut files = fx.files.clone();
-    for (which, bytes) in container(&mut inp) {
-        let name = ["acquisition.json", "acquisition.safetensors", "head.json"][usize::from(which) % 3].to_string();
+    for (name, bytes) in folder_edits(&mut inp, &["acquisition.json", "acquisition.safetensors", "head.json"]) {
         files.retain(|(n, _)| *n != name);
         files.extend(bytes.map(|b| (name, b)));
     }

@@ -200,28 +200,29 @@ fn seeds(fx: &Fixture) -> Vec<(&'static str, String, Vec<u8>)> {
     }
     add("session", "script", script);
 
-    // bundle_dir: the fixture as it is, each file removed or replaced.
-    add("bundle_dir", "fixture", Vec::new());
+    // bundle_dir: the fixture as it is, each file replaced whole (the rest of
+    // the input), cut, or removed, and several files edited at once.
+    let whole = |i: u8, bytes: &[u8]| [&[i][..], bytes].concat();
+    add("bundle_dir", "fixture", vec![7]);
     for (i, name) in
         ["head.json", "head.safetensors", "acquisition.json", "acquisition.safetensors", "calibration.json"]
             .into_iter()
             .enumerate()
     {
         let bytes = file(fx, name);
-        add("bundle_dir", &format!("replace-{name}"), container(&[(i as u8, Some(&bytes))]));
-        add("bundle_dir", &format!("remove-{name}"), container(&[(i as u8, None)]));
-        let mut cut = bytes.clone();
-        cut.truncate(bytes.len() / 2);
-        add("bundle_dir", &format!("cut-{name}"), container(&[(i as u8, Some(&cut))]));
+        add("bundle_dir", &format!("replace-{name}"), whole(i as u8, &bytes));
+        add("bundle_dir", &format!("remove-{name}"), vec![6, i as u8]);
+        add("bundle_dir", &format!("cut-{name}"), whole(i as u8, &bytes[..bytes.len() / 2]));
     }
     let head = String::from_utf8(file(fx, "head.json")).unwrap();
-    add(
-        "bundle_dir",
-        "head-wider",
-        container(&[(0, Some(head.replace("\"trunk_layers\": [8]", "\"trunk_layers\": [9]").as_bytes()))]),
-    );
-    add("bundle_dir", "manifest-junk", container(&[(5, Some(b"{\"files\": {}}"))]));
-    add("bundle_dir", "manifest-removed", container(&[(5, None)]));
+    let wider = head.replace("\"trunk_layers\": [8]", "\"trunk_layers\": [9]");
+    add("bundle_dir", "head-wider", whole(0, wider.as_bytes()));
+    add("bundle_dir", "manifest-junk", whole(5, b"{\"files\": {}}"));
+    add("bundle_dir", "manifest-removed", vec![6, 5]);
+    let cal = file(fx, "calibration.json");
+    let mut two = vec![7];
+    two.extend(container(&[(0, Some(wider.as_bytes())), (4, Some(&cal[..cal.len() - 3]))]));
+    add("bundle_dir", "two-files", two);
 
     // calibration_json
     let cal = file(fx, "calibration.json");
@@ -260,19 +261,17 @@ fn seeds(fx: &Fixture) -> Vec<(&'static str, String, Vec<u8>)> {
     // acquisition_json
     let acq = file(fx, "acquisition.json");
     let acq_st = file(fx, "acquisition.safetensors");
-    add("acquisition_json", "fixture", container(&[(0, Some(&acq)), (1, Some(&acq_st))]));
+    let mut both = vec![3];
+    both.extend(container(&[(0, Some(&acq)), (1, Some(&acq_st))]));
+    add("acquisition_json", "fixture", both);
+    add("acquisition_json", "json", whole(0, &acq));
+    add("acquisition_json", "weights", whole(1, &acq_st));
     let acq_text = String::from_utf8(acq.clone()).unwrap();
-    add(
-        "acquisition_json",
-        "no-hidden",
-        container(&[(0, Some(acq_text.replace("\"hidden\": [4]", "\"hidden\": []").as_bytes()))]),
-    );
-    add(
-        "acquisition_json",
-        "viewpoints-5",
-        container(&[(0, Some(acq_text.replace("\"n_viewpoints\": 4", "\"n_viewpoints\": 5").as_bytes()))]),
-    );
-    add("acquisition_json", "weights-removed", container(&[(1, None)]));
+    add("acquisition_json", "no-hidden", whole(0, acq_text.replace("\"hidden\": [4]", "\"hidden\": []").as_bytes()));
+    let nv = |n: &str| acq_text.replace("\"n_viewpoints\": 4", &format!("\"n_viewpoints\": {n}"));
+    add("acquisition_json", "viewpoints-5", whole(0, nv("5").as_bytes()));
+    add("acquisition_json", "viewpoints-max", whole(0, nv("18446744073709551615").as_bytes()));
+    add("acquisition_json", "weights-removed", vec![6, 1]);
 
     // mcap_log: a real session's file (raw), and its records re-written (structured).
     let path = fx.scratch.join("seed.mcap");
@@ -354,7 +353,13 @@ fn the_seed_generator_covers_every_target() {
 }
 
 // --- regressions found by the campaigns (named after what they found) ----------
-#[allow(dead_code)]
-fn _keep(target: &str, name: &str) {
-    regression(target, name)
+
+/// `acquisition.json` with `n_viewpoints` = 2^64 - 1: `AcquisitionSpec::input_dim`
+/// panicked (attempt to add with overflow) in outcome-head instead of refusing
+/// the file. Found reading the loader for the target, confirmed by the harness;
+/// fixed in `AcquisitionSpec::validate` (its own test is in outcome-head).
+#[test]
+fn acquisition_n_viewpoints_overflowing_the_input_width() {
+    regression("acquisition_json", "n-viewpoints-overflow");
+    regression("bundle_dir", "n-viewpoints-overflow");
 }

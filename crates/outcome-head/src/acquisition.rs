@@ -81,6 +81,14 @@ impl AcquisitionSpec {
         if self.n_viewpoints == 0 {
             return Err(bad("n_viewpoints", "must be positive".into()));
         }
+        // The input width 2 d + n_viewpoints must exist (a fuzzed file with
+        // n_viewpoints near usize::MAX overflowed it, issue 18).
+        if self.latent_dim.checked_mul(2).and_then(|w| w.checked_add(self.n_viewpoints)).is_none() {
+            return Err(bad(
+                "n_viewpoints",
+                format!("the input width 2 * {} + {} overflows", self.latent_dim, self.n_viewpoints),
+            ));
+        }
         if self.hidden.contains(&0) {
             return Err(bad("hidden", format!("widths must be positive, found {:?}", self.hidden)));
         }
@@ -96,9 +104,10 @@ impl AcquisitionSpec {
         Ok(())
     }
 
-    /// Input width `2 d + n_viewpoints`.
+    /// Input width `2 d + n_viewpoints` (saturating; [`AcquisitionSpec::validate`]
+    /// refuses a spec where it overflows).
     pub fn input_dim(&self) -> usize {
-        2 * self.latent_dim + self.n_viewpoints
+        self.latent_dim.saturating_mul(2).saturating_add(self.n_viewpoints)
     }
 
     /// The tensors the layout needs, as (name, shape) in a fixed order.
@@ -595,5 +604,23 @@ mod tests {
         // Neither: sensing is simply not available.
         fs::remove_file(f.dir.join(ACQ_WEIGHTS)).unwrap();
         assert!(Acquisition::load_optional(&f.dir).unwrap().is_none());
+    }
+
+    /// Fuzz regression (issue 18, `fuzz/` target acquisition_json): an
+    /// `acquisition.json` whose `n_viewpoints` is near `usize::MAX` panicked
+    /// in `input_dim` (attempt to add with overflow) instead of being refused.
+    #[test]
+    fn fuzz_regression_n_viewpoints_overflowing_the_input_width_is_refused() {
+        for (d, nv) in [("8", "18446744073709551615"), ("9223372036854775808", "4")] {
+            let text = format!(
+                r#"{{"schema_version": 1, "latent_dim": {d}, "n_viewpoints": {nv}, "hidden": [4], "activation": "silu",
+                "input": ["mu", "logvar", "viewpoint_one_hot"], "target": "ig_true", "config_hash": "x"}}"#
+            );
+            let err = parse_acquisition_spec(Path::new("acquisition.json"), text.as_bytes()).unwrap_err().to_string();
+            assert!(
+                err.contains("acquisition.json") && err.contains("n_viewpoints") && err.contains("overflows"),
+                "{err}"
+            );
+        }
     }
 }
