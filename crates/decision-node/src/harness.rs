@@ -691,7 +691,9 @@ pub fn node_toml(fx: &Fixture, data: &[u8]) {
             return;
         }
     };
-    if cfg.decision.k * cfg.decision.n_a.max(MAX_CAND) > 4096 || cfg.probe.steps * cfg.probe.samples > 4096 {
+    if cfg.decision.k.saturating_mul(cfg.decision.n_a.max(MAX_CAND)) > 4096
+        || cfg.probe.steps.saturating_mul(cfg.probe.samples) > 4096
+    {
         return;
     }
     let mut ws = Workspace::default();
@@ -777,7 +779,7 @@ pub fn mcap_log(fx: &Fixture, data: &[u8]) {
     let summary = inspect(&log);
     assert_eq!(summary["messages"].as_u64(), Some(log.messages.len() as u64));
     if let Ok((cfg, _)) = logged_config(&log)
-        && (cfg.decision.k > 64 || cfg.probe.steps * cfg.probe.samples > 256)
+        && (cfg.decision.k > 64 || cfg.probe.steps.saturating_mul(cfg.probe.samples) > 256)
     {
         return;
     }

@@ -483,8 +483,11 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
                 .map_err(|e| ipc_err("waitset wait", e))?;
             match r {
-                WaitSetRunResult::TerminationRequest => return Ok("SIGTERM".into()),
-                WaitSetRunResult::Interrupt => return Ok("SIGINT".into()),
+                // iceoryx2 reports SIGTERM/SIGINT as a termination request when its
+                // handler saw it first, or as an interrupted wait (EINTR) when the
+                // signal arrived during it: both stop the node.
+                WaitSetRunResult::TerminationRequest => return Ok("SIGTERM/SIGINT".into()),
+                WaitSetRunResult::Interrupt => return Ok("SIGTERM/SIGINT, wait interrupted".into()),
                 WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
             }
             if last_cleanup.elapsed() > Duration::from_secs(5) {

@@ -76,7 +76,8 @@ fn record_err(log: &LogContents, m: &LoggedMessage, reason: String) -> Error {
 /// The node config logged in `/ob/config`.
 ///
 /// # Errors
-/// [`Error::LogRecord`] when the first message is not a valid config record.
+/// [`Error::LogRecord`] when the first message is not a valid config record,
+/// [`Error::ConfigField`] (naming the log and the key) when a value is out of range.
 pub fn logged_config(log: &LogContents) -> Result<(NodeConfig, Value)> {
     let Some(first) = log.messages.first() else {
         return Err(Error::LogRecord {
@@ -92,6 +93,9 @@ pub fn logged_config(log: &LogContents) -> Result<(NodeConfig, Value)> {
     let cfg_value = first.json.get("config").cloned().unwrap_or(Value::Null);
     let cfg: NodeConfig =
         serde_json::from_value(cfg_value).map_err(|e| record_err(log, first, format!("field `config`: {e}")))?;
+    // The node only ever logs a validated config; a log whose config is out
+    // of range is corrupted (or not the node's) and is refused, naming the key.
+    cfg.validate(&log.path)?;
     Ok((cfg, first.json.clone()))
 }
 

@@ -158,3 +158,29 @@ fn truncated_or_corrupted_logs_give_clear_errors() {
     let out = bin().arg("inspect").arg(dir.path().join("missing.mcap")).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn a_logged_config_out_of_range_is_refused_naming_the_key() {
+    // Replay rebuilds the engine from /ob/config; a corrupted config (here K = 0)
+    // is a typed error naming the log and the key, not a run with a config the
+    // node would have refused.
+    let dir = tempfile::tempdir().unwrap();
+    let b = bundle();
+    let path = dir.path().join("run.mcap");
+    run_script(&b, config(&path, 1));
+    let log = read_log(&path).unwrap();
+    let bad = dir.path().join("bad.mcap");
+    let mut w = LogWriter::create(&bad, 64).unwrap();
+    for m in &log.messages {
+        let mut json = m.json.clone();
+        if m.topic == "/ob/config" {
+            json["config"]["decision"]["k"] = serde_json::json!(0);
+        }
+        w.write(Channel::from_topic(&m.topic).unwrap(), &json).unwrap();
+    }
+    w.finish().unwrap();
+    let err = replay(&read_log(&bad).unwrap(), &b, 1).unwrap_err().to_string();
+    assert!(err.contains("bad.mcap") && err.contains("decision.k"), "{err}");
+    let out = bin().arg("replay").arg(&bad).arg("--bundle").arg(fixture_dir()).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
