@@ -97,10 +97,13 @@ demo: setup
 	$(VENV)/bin/obtrain export --run $(DEMO)/run --out $(DEMO)/bundle
 	$(VENV)/bin/obtrain calibrate --bundle $(DEMO)/bundle --data $(DEMO)/corpus --protocol selected-action \
 	  --alpha 0.2
+	$(VENV)/bin/obtrain acquisition --bundle $(DEMO)/bundle --data $(DEMO)/corpus --threads 2
+	$(VENV)/bin/obtrain sense-threshold --bundle $(DEMO)/bundle --data $(DEMO)/corpus --quantile 0.9 \
+	  --node-config configs/node.toml --out $(DEMO)/node.toml
 	rm -f $(DEMO)/decisions.mcap
 	$(VENV)/bin/obsim closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
 	  --scenes $(DEMO_SCENES) --seed 0 --spawn-node target/release/decision-node \
-	  --node-config configs/node.toml --node-log $(DEMO)/decisions.mcap --out $(DEMO)/closed_loop.json --quiet \
+	  --node-config $(DEMO)/node.toml --node-log $(DEMO)/decisions.mcap --out $(DEMO)/closed_loop.json --quiet \
 	  | tee $(DEMO)/summary.txt
 	target/release/decision-node inspect $(DEMO)/decisions.mcap | tee -a $(DEMO)/summary.txt
 	target/release/decision-node replay $(DEMO)/decisions.mcap --bundle $(DEMO)/bundle | tee -a $(DEMO)/summary.txt

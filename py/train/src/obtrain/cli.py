@@ -123,6 +123,20 @@ def _acquisition(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sense_threshold(args: argparse.Namespace) -> int:
+    from obtrain.sensing import node_config_with_tau_u, sense_threshold
+
+    result = sense_threshold(args.bundle, args.data, args.fold, args.quantile, args.k, args.seed, args.views)
+    if args.out is not None:
+        if args.node_config is None:
+            raise SystemExit("obtrain: error: --out needs --node-config (the node config to copy)")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(node_config_with_tau_u(args.node_config, result["tau_u"]))
+        result["node_config"] = str(args.out)
+    print(json.dumps(result))
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from obtrain.experiments import parse_experiments, run_experiments
 
@@ -215,6 +229,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.set_defaults(func=_acquisition)
+
+    p = sub.add_parser(
+        "sense-threshold",
+        help="a node tau_u the deployed ambiguity reaches: a quantile of U (first view) on a fold",
+    )
+    p.add_argument("--bundle", type=Path, required=True)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--fold", default="cal")
+    p.add_argument("--quantile", type=float, default=0.75, help="U quantile (about 1 - q of scenes sense)")
+    p.add_argument("--k", type=int, default=32, help="the node's latent samples K")
+    p.add_argument("--seed", type=int, default=0, help="the node's seed")
+    p.add_argument("--views", type=int, default=1, help="the closed loop's first view set (--views)")
+    p.add_argument("--node-config", type=Path, default=None, help="node TOML to copy with this tau_u")
+    p.add_argument("--out", type=Path, default=None, help="where the copy goes")
+    p.set_defaults(func=_sense_threshold)
 
     p = sub.add_parser("score", help="score a fold through the Rust head; metrics as JSON")
     p.add_argument("--bundle", type=Path, required=True)

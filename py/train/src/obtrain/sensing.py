@@ -24,6 +24,8 @@ leaves the latent unchanged gains exactly 0.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -182,3 +184,59 @@ __all__ = [
     "mc_stream",
     "scene_ambiguities",
 ]
+
+
+def sense_threshold(
+    bundle: Path,
+    data: Path,
+    fold: str = "cal",
+    quantile: float = 0.75,
+    k: int = 32,
+    seed: int = 0,
+    views: int = 1,
+) -> dict[str, Any]:
+    """A node ``tau_u`` that the deployed ambiguity reaches: the ``quantile`` of U over the fold's
+    scenes, each encoded from its first ``views`` ring views (the closed loop's first view set,
+    ``obsim closed-loop --views``), with the node's ``k`` and ``seed`` (stream = scene index).
+    With sense_budget 1, about ``1 - quantile`` of the scenes then sense once."""
+    from obtrain.data import load_dataset
+    from obtrain.encoder import load_encoder
+
+    if not 0.0 < quantile < 1.0:
+        raise ValueError(f"quantile must be in (0, 1), got {quantile}")
+    encoder = load_encoder(bundle)
+    head = ob.Head.load(bundle)
+    f = load_dataset(data, (fold,)).folds[fold]
+    us = np.empty(f.n_scenes)
+    with torch.inference_mode():
+        for start in range(0, f.n_scenes, 64):
+            idx = np.arange(start, min(start + 64, f.n_scenes))
+            mu, lv = encoder(f.observations(idx, views))
+            if encoder.point_estimate:
+                lv = torch.full_like(lv, POINT_LOGVAR)
+            mu_np, lv_np = mu.float().numpy(), lv.float().numpy()
+            for r, i in enumerate(idx):
+                us[i] = ambiguity(head, mu_np[r], lv_np[r], f.actions[i].astype(np.float32), k, seed, int(i))
+    qs = (0.1, 0.25, 0.5, 0.75, 0.9)
+    return {
+        "fold": fold,
+        "scenes": int(f.n_scenes),
+        "quantile": quantile,
+        "k": k,
+        "seed": seed,
+        "views": views,
+        "tau_u": float(np.quantile(us, quantile)),
+        "u_quantiles": {str(q): float(np.quantile(us, q)) for q in qs},
+    }
+
+
+def node_config_with_tau_u(node_config: Path, tau_u: float) -> str:
+    """``node_config``'s text with its one ``tau_u = ...`` line set to ``tau_u`` (comments and every
+    other key kept); a file without exactly one such line is refused naming it."""
+    import re
+
+    text = node_config.read_text()
+    pattern = re.compile(r"^tau_u\s*=.*$", re.M)
+    if len(pattern.findall(text)) != 1:
+        raise ValueError(f"{node_config}: expected exactly one 'tau_u = ...' line")
+    return pattern.sub(f"tau_u = {tau_u!r}", text)

@@ -1,0 +1,89 @@
+"""The demo pipeline cut down (issue 14): every step `make demo` runs, on the tiny sim
+config (13 scenes) with the tiny training config (2 epochs), and a 4-scene closed loop:
+generate, fit, export, calibrate (selected-action, alpha 0.5: the 2-scene calibration fold),
+acquisition, sense-threshold (the node config copy with tau_u), closed loop against a spawned
+node, inspect, replay. Checks the summary's keys (the always-act counterfactual beside success
+when acting), that the node config copy differs from configs/node.toml only in tau_u, and that
+replay is identical. No outcome value is asserted: the model is too small for one."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from .conftest import ROOT
+
+pytest.importorskip("obsim.closed_loop")
+pytest.importorskip("obtrain.sensing")
+
+SCENES = 4
+SUMMARY_KEYS = (
+    "act_rate",
+    "abstention_rate",
+    "success_when_acting",
+    "success_always_act",
+    "always_act_scenes",
+    "sense_count",
+    "empirical_coverage",
+    "final_alpha_t",
+    "round_trip_ms_p50",
+)
+
+
+def _run(args: list[str], env: dict[str, str]) -> str:
+    out = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, f"{args[:3]}: {out.stdout[-2000:]} {out.stderr[-2000:]}"
+    return out.stdout
+
+
+def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+    py = [sys.executable, "-m"]
+    sim, corpus, run, bundle = (
+        "configs/sim/tiny.toml",
+        tmp_path / "corpus",
+        tmp_path / "run",
+        tmp_path / "bundle",
+    )
+    _run([*py, "obsim.cli", "generate", "--config", sim, "--out", str(corpus), "--quiet"], env)
+    fit = ["--data", str(corpus), "--config", "configs/train/tiny.toml", "--out", str(run)]
+    _run([*py, "obtrain.cli", "fit", *fit, "--threads", "1", "--no-progress"], env)
+    _run([*py, "obtrain.cli", "export", "--run", str(run), "--out", str(bundle)], env)
+    # the tiny config's calibration fold has 2 scenes: alpha 0.5 is the smallest level it allows
+    cal = ["--protocol", "selected-action", "--alpha", "0.5"]
+    _run([*py, "obtrain.cli", "calibrate", "--bundle", str(bundle), "--data", str(corpus), *cal], env)
+    _run(
+        [*py, "obtrain.cli", "acquisition", "--bundle", str(bundle), "--data", str(corpus), "--threads", "1"],
+        env,
+    )
+    node_cfg = tmp_path / "node.toml"
+    thr = ["--quantile", "0.5", "--node-config", "configs/node.toml", "--out", str(node_cfg)]
+    got = json.loads(
+        _run(
+            [*py, "obtrain.cli", "sense-threshold", "--bundle", str(bundle), "--data", str(corpus), *thr], env
+        )
+    )
+    assert got["tau_u"] > 0 and got["views"] == 1 and got["scenes"] >= 1
+    base = (ROOT / "configs" / "node.toml").read_text().splitlines()
+    copy = node_cfg.read_text().splitlines()
+    changed = [(a, b) for a, b in zip(base, copy, strict=True) if a != b]
+    assert len(changed) == 1 and changed[0][1] == f"tau_u = {got['tau_u']!r}"
+
+    log, result = tmp_path / "decisions.mcap", tmp_path / "closed_loop.json"
+    loop = ["--bundle", str(bundle), "--config", sim, "--scenes", str(SCENES), "--seed", "0"]
+    node = ["--spawn-node", str(node_bin), "--node-config", str(node_cfg), "--node-log", str(log)]
+    _run([*py, "obsim.cli", "closed-loop", *loop, *node, "--out", str(result), "--quiet"], env)
+    summary = json.loads(result.read_text())["summary"]
+    for key in SUMMARY_KEYS:
+        assert key in summary, key
+    assert summary["scenes"] == SCENES and summary["always_act_scenes"] == SCENES
+    assert 0.0 <= summary["success_always_act"] <= 1.0
+    inspect = _run([str(node_bin), "inspect", str(log)], env)
+    assert "complete" in inspect
+    replay = _run([str(node_bin), "replay", str(log), "--bundle", str(bundle)], env)
+    assert "replay identical" in replay, replay
