@@ -20,7 +20,7 @@
 //! (with the summary CRC), magic.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -563,11 +563,55 @@ pub struct LogContents {
 /// The node's chunks hold at most 64 messages of a few kilobytes each.
 pub const RECORD_LIMIT: usize = 64 << 20;
 
+/// Whether the length-prefixed fields of a schema or channel record's body
+/// lie inside the body. The `mcap` crate's record parser reserves a string's
+/// or byte array's declared length before reading it, so a corrupted length
+/// (a fuzzed log had a channel topic of 4 GiB) must be refused first.
+fn prefixed_fields_fit(opcode: u8, body: &[u8]) -> bool {
+    fn take<'a>(b: &mut &'a [u8], n: usize) -> Option<&'a [u8]> {
+        let (head, rest) = (b.len() >= n).then(|| b.split_at(n))?;
+        *b = rest;
+        Some(head)
+    }
+    fn prefixed<'a>(b: &mut &'a [u8]) -> Option<&'a [u8]> {
+        let n = u32::from_le_bytes(take(b, 4)?.try_into().ok()?) as usize;
+        take(b, n)
+    }
+    let mut b = body;
+    match opcode {
+        op::SCHEMA => (|| {
+            take(&mut b, 2)?;
+            prefixed(&mut b)?;
+            prefixed(&mut b)?;
+            prefixed(&mut b)
+        })()
+        .is_some(),
+        op::CHANNEL => (|| {
+            take(&mut b, 4)?;
+            prefixed(&mut b)?;
+            prefixed(&mut b)?;
+            let mut map = prefixed(&mut b)?;
+            while !map.is_empty() {
+                prefixed(&mut map)?;
+                prefixed(&mut map)?;
+            }
+            Some(())
+        })()
+        .is_some(),
+        _ => true,
+    }
+}
+
 /// Streams every message of a log that a streaming reader can reach, in file
-/// order, to `f(index, topic, data)`, without holding the file in memory
-/// (chunk CRCs checked, records above [`RECORD_LIMIT`] refused). Returns the
-/// number of messages and, when the file does not end with a valid footer and
-/// magic (a killed node, a cut or corrupted file), what the reader reported.
+/// order, to `f(index, topic, data)`, without holding the file in memory.
+/// Records go through the `mcap` crate's sans-io reader (chunk CRCs checked
+/// before a chunk's records are used, records and chunks above
+/// [`RECORD_LIMIT`] refused); only schema, channel and message records are
+/// parsed, after [`prefixed_fields_fit`], so that no length field of a
+/// corrupted file makes the reader allocate more than the file holds.
+/// Returns the number of messages and, when the file does not end with a
+/// valid footer and magic (a killed node, a cut or corrupted file), what the
+/// reader reported.
 ///
 /// # Errors
 /// [`Error::Io`]; [`Error::Mcap`] when the file is not an MCAP file; the
@@ -576,34 +620,76 @@ pub fn visit_log(
     path: impl AsRef<Path>,
     mut f: impl FnMut(usize, &str, &[u8]) -> Result<()>,
 ) -> Result<(usize, Option<String>)> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let path = path.as_ref();
-    let file = File::open(path).map_err(|source| Error::Io { file: path.into(), source })?;
-    let options = mcap::sans_io::LinearReaderOptions::default()
-        .with_validate_chunk_crcs(true)
-        .with_record_length_limit(RECORD_LIMIT);
-    let reader = mcap::io::MessageReader::new_with_options(BufReader::with_capacity(1 << 16, file), options);
+    let mut file = File::open(path).map_err(|source| Error::Io { file: path.into(), source })?;
+    let options =
+        LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_record_length_limit(RECORD_LIMIT);
+    let mut reader = LinearReader::new_with_options(options);
+    let mut topics: std::collections::HashMap<u16, String> = std::collections::HashMap::new();
+    let mut schemas: std::collections::HashSet<u16> = std::collections::HashSet::new();
     let mut n = 0;
-    for item in reader {
-        match item {
-            Ok(m) => {
-                f(n, &m.channel.topic, &m.data)?;
-                n += 1;
+    let stop = |n: usize, e: String| -> Result<(usize, Option<String>)> {
+        if n == 0 && std::fs::metadata(path).is_ok_and(|m| m.len() < MAGIC.len() as u64) {
+            return Err(Error::Mcap {
+                file: path.into(),
+                message: "empty or truncated before the first record".into(),
+            });
+        }
+        Ok((n, Some(format!("unreadable after {n} messages: {e}"))))
+    };
+    while let Some(event) = reader.next_event() {
+        let (opcode, data) = match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let read = loop {
+                    match file.read(reader.insert(need)) {
+                        Ok(k) => break k,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(source) => return Err(Error::Io { file: path.into(), source }),
+                    }
+                };
+                reader.notify_read(read);
+                continue;
             }
+            Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
             Err(mcap::McapError::BadMagic) if n == 0 => {
                 return Err(Error::Mcap { file: path.into(), message: "not an MCAP file (bad magic)".into() });
             }
-            Err(mcap::McapError::Io(e)) if e.kind() != std::io::ErrorKind::UnexpectedEof => {
-                return Err(Error::Io { file: path.into(), source: e });
+            Err(e) => return stop(n, e.to_string()),
+        };
+        if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+            continue; // indexes, statistics, summary offsets, data end, footer: not needed
+        }
+        if !prefixed_fields_fit(opcode, data) {
+            return stop(n, format!("record 0x{opcode:02x}: a length field runs past the record"));
+        }
+        match mcap::parse_record(opcode, data) {
+            Ok(mcap::records::Record::Schema { header, .. }) => {
+                schemas.insert(header.id);
             }
-            Err(e) => {
-                if n == 0 && std::fs::metadata(path).is_ok_and(|m| m.len() < MAGIC.len() as u64) {
-                    return Err(Error::Mcap {
-                        file: path.into(),
-                        message: "empty or truncated before the first record".into(),
-                    });
+            Ok(mcap::records::Record::Channel(c)) => {
+                if c.schema_id != 0 && !schemas.contains(&c.schema_id) {
+                    return stop(n, format!("channel {} names unknown schema {}", c.id, c.schema_id));
                 }
-                return Ok((n, Some(format!("unreadable after {n} messages: {e}"))));
+                match topics.get(&c.id) {
+                    Some(t) if *t != c.topic => {
+                        return stop(n, format!("channel {} is redefined ({t} and {})", c.id, c.topic));
+                    }
+                    Some(_) => {}
+                    None => {
+                        topics.insert(c.id, c.topic);
+                    }
+                }
             }
+            Ok(mcap::records::Record::Message { header, data }) => {
+                let Some(topic) = topics.get(&header.channel_id) else {
+                    return stop(n, format!("message on unknown channel {}", header.channel_id));
+                };
+                f(n, topic, &data)?;
+                n += 1;
+            }
+            Ok(_) => {}
+            Err(e) => return stop(n, e.to_string()),
         }
     }
     Ok((n, None))

@@ -6,12 +6,62 @@
 //! rewrites the seed corpora `fuzz/seeds/<target>/` (or `$FUZZ_SEEDS_DIR`).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
 use decision_node::harness::{self, Fixture, TARGETS, fixture_latent};
 use decision_node::log::Channel;
 use decision_node::msg::{FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_SENSE_RESPONSE, LatentMsg, bytes_of};
 use decision_node::session::Session;
+
+/// The system allocator, recording the largest single request of each thread
+/// (an out-of-memory finding is an allocation far beyond the input's size;
+/// on this machine such a request may even succeed, so the size is checked).
+struct Tracking;
+
+thread_local! {
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note(size: usize) {
+    let _ = LARGEST.try_with(|c| c.set(c.get().max(size)));
+}
+
+// SAFETY: every call is forwarded to the system allocator unchanged.
+unsafe impl GlobalAlloc for Tracking {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note(layout.size());
+        // SAFETY: as the caller promised for `layout`.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note(layout.size());
+        // SAFETY: as the caller promised for `layout`.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from this allocator with `layout`.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note(new_size);
+        // SAFETY: as the caller promised for `ptr`, `layout` and `new_size`.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Tracking = Tracking;
+
+/// Runs a regression input and returns the largest allocation it asked for.
+fn largest_allocation(target: &str, name: &str) -> usize {
+    let data = std::fs::read(regressions_dir().join(format!("{target}-{name}"))).unwrap();
+    let fx = Fixture::new().unwrap();
+    LARGEST.with(|c| c.set(0));
+    harness::target(target).unwrap()(&fx, &data);
+    LARGEST.with(Cell::get)
+}
 
 fn seeds_dir() -> PathBuf {
     std::env::var_os("FUZZ_SEEDS_DIR")
@@ -362,4 +412,16 @@ fn the_seed_generator_covers_every_target() {
 fn acquisition_n_viewpoints_overflowing_the_input_width() {
     regression("acquisition_json", "n-viewpoints-overflow");
     regression("bundle_dir", "n-viewpoints-overflow");
+}
+
+/// A log whose channel record declares a 4 GiB topic string: the `mcap`
+/// crate's record parser reserved the declared length before reading it
+/// (`malloc(4294967295)`, libFuzzer out-of-memory in `read_log`, so in
+/// `replay` and `inspect`). `visit_log` now checks every length-prefixed
+/// field of a schema or channel record against the record before parsing it,
+/// and parses no other record kind.
+#[test]
+fn mcap_channel_record_with_a_4_gib_topic_length() {
+    let largest = largest_allocation("mcap_log", "channel-topic-4gib");
+    assert!(largest < 64 << 20, "the reader asked for {largest} bytes for a 45 KB file");
 }
