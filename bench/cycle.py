@@ -12,11 +12,15 @@ is the simulator's; ``obsim closed-loop`` reports it apart).
 
 Encoders: ``resnet18`` (configs/train/paper.toml: features 256) and ``small_cnn`` (the demo's
 features 64), seeded random weights, latent d = 64 (the fixture bundle's head, which the node
-scores with), 96x96 RGB-D views. For every (encoder, views, threads): first the sensor's own
-``auto`` choice is made exactly as ``obsim closed-loop`` makes it at start (a short measured
-warm-up, ``obtrain.infer.choose_paths``); then every path is measured side by side, interleaved
-round-robin (``--reps`` rounds), each cycle timed end to end; the chosen path's cycle p50 is
-compared with the fastest path's (``chosen_within_10pct``).
+scores with), 96x96 RGB-D views; every path of ``obtrain.infer.PATHS`` (the bf16 ones where the
+CPU has native bf16, the compiled ones where torch inductor can build them; the first
+compilation fills inductor's cache, later runs reuse it). For every (encoder, views, threads):
+first the sensor's own ``auto`` choice is made exactly as ``obsim closed-loop`` makes it at
+start (a short measured warm-up, ``obtrain.infer.choose_paths``); then every path is measured
+side by side, interleaved round-robin (``--reps`` rounds), each cycle timed end to end; the
+chosen path's cycle p50 is compared with the fastest path's (``chosen_within_10pct``;
+``chosen_over_fastest_encode`` compares preprocess + encode alone, without the
+path-independent IPC noise).
 
 Prints one JSON line per (encoder, views, threads) (``"bench": "cycle"``) with the ISA, the
 load average, per path the p50 of each stage and the cycle p50/p99, the node's own receive to
@@ -47,7 +51,15 @@ import torch
 
 from obtrain.config import ModelConfig
 from obtrain.encoder import Encoder, view_set_mask
-from obtrain.infer import PATHS, InferenceEncoder, allowed_paths, choose_paths, cpu_info, measure_paths
+from obtrain.infer import (
+    PATHS,
+    InferenceEncoder,
+    allowed_paths,
+    choose_paths,
+    cpu_info,
+    measure_paths,
+    preload_compiler,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "bundle-tiny"
@@ -178,6 +190,7 @@ def main() -> int:
     view_counts = [int(v) for v in args.views.split(",")]
     thread_counts = [int(t) for t in args.threads.split(",")]
     cpu = cpu_info()
+    compiler = preload_compiler()
     load_before = [round(x, 2) for x in os.getloadavg()]
     t_start = time.perf_counter()
 
@@ -210,12 +223,19 @@ def main() -> int:
             for threads in thread_counts:
                 torch.set_num_threads(threads)
                 for views in view_counts:
-                    choice = choose_paths(enc, [views], "auto", cpu=cpu)
+                    # One prepared encoder per path for the choice and the measurement (a compiled
+                    # path compiles once per configuration; the thread count is baked in).
+                    prep: dict[str, InferenceEncoder] = {}
+                    choice = choose_paths(enc, [views], "auto", cpu=cpu, prepared=prep)
                     chosen = choice.by_views[views]
-                    paths = allowed_paths(enc, bool(cpu["native_bf16"]))
+                    paths = [
+                        q for q in allowed_paths(enc, bool(cpu["native_bf16"])) if q not in choice.unavailable
+                    ]
                     rt: dict[str, list[float]] = {q: [] for q in paths}
                     step = functools.partial(ipc.step, rt, (kind, views, threads))
-                    res = measure_paths(enc, paths, views, reps=args.reps, budget_s=1e9, extra=step)
+                    res = measure_paths(
+                        enc, paths, views, reps=args.reps, budget_s=1e9, prepared=prep, extra=step
+                    )
                     per_path: dict[str, Any] = {}
                     for q in paths:
                         cyc = [a + b for a, b in zip(res[q]["samples_ms"], rt[q], strict=True)]
@@ -242,9 +262,14 @@ def main() -> int:
                         ),
                         "chosen_within_10pct": per_path[chosen]["cycle_ms_p50"]
                         <= 1.1 * per_path[fastest]["cycle_ms_p50"],
+                        "chosen_over_fastest_encode": round(
+                            res[chosen]["total_ms"] / min(res[q]["total_ms"] for q in paths), 4
+                        ),
                         "selection_ms": {
                             k: round(v["total_ms"], 4) for k, v in choice.measured[views].items()
                         },
+                        "selection_s": round(choice.seconds, 2),
+                        "unavailable": choice.unavailable,
                         "paths": per_path,
                         "paper_cycle_ms": PAPER_CYCLE_MS,
                         "paper_encoder_ms": PAPER_ENCODER_MS,
@@ -291,6 +316,7 @@ def main() -> int:
         "bench": "cycle_summary",
         "cpu": cpu,
         "onednn": onednn_kernels(kinds),
+        "compiler": compiler or "available",
         "node": None if args.no_node else str(args.node),
         "reps": args.reps,
         "acceptance": acceptance,

@@ -8,6 +8,7 @@ stage table. No test asserts a time."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -15,7 +16,10 @@ import pytest
 from obsim.closed_loop import STAGES, ClosedLoop, SceneRecord, summarise, summary_text
 from obsim.config import SimConfig, repository_root
 from obsim.msg import SENSE_RESPONSE, VERDICT_ACT, VERDICT_SENSE, DecisionMsg, FeedbackMsg, LatentMsg
-from obtrain.infer import PATHS, cpu_info, tolerance
+from obtrain.infer import COMPILED, PATHS, cpu_info, preload_compiler, tolerance
+
+# torch's compiler must be imported before anything renders (obtrain.infer.compiler_status).
+COMPILER = preload_compiler()
 
 BUNDLE = repository_root() / "tests" / "fixtures" / "bundle-tiny"
 
@@ -71,7 +75,15 @@ def test_sense_path_on_every_encoder_path(
     tiny_config: SimConfig, eager: tuple[SceneRecord, ScriptedServices, ClosedLoop], path: str
 ) -> None:
     if path.startswith("bf16") and not cpu_info()["native_bf16"]:
-        pytest.skip("bf16 paths are refused on a CPU without native bf16")
+        # On a CPU without native bf16 the path is refused at start, naming the reason.
+        with pytest.raises(ValueError, match="no native bf16"):
+            _run(tiny_config, path)
+        return
+    if path in COMPILED and COMPILER is not None:
+        # Without a C++ compiler (or after a render) a compiled path is refused with that reason.
+        with pytest.raises(RuntimeError, match=re.escape(COMPILER)):
+            _run(tiny_config, path)
+        return
     rec0, svc0, _ = eager
     rec, svc, _ = _run(tiny_config, path)
     assert rec.verdicts == rec0.verdicts == ["sense", "act"] and rec.views == [0, 5]

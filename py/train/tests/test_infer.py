@@ -15,6 +15,7 @@ from obtrain.config import ModelConfig
 from obtrain.encoder import POINT_LOGVAR, Encoder, load_encoder, view_set_mask
 from obtrain.infer import (
     BF16_ATOL,
+    COMPILED,
     FP32_ATOL,
     PATHS,
     REFERENCE,
@@ -62,13 +63,20 @@ def fixture_encoder() -> Encoder:
     return load_encoder(FIXTURE)
 
 
+@pytest.fixture(scope="module")
+def prepared(fixture_encoder: Encoder) -> dict[str, InferenceEncoder]:
+    """One prepared encoder per path, shared (a compiled path compiles once per view count)."""
+    return {p: InferenceEncoder(fixture_encoder, p) for p in PATHS}
+
+
 @pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("cams", [[0], [0, 5], [0, 3, 0], list(range(8))])
-def test_fast_paths_equal_fp32_within_tolerance(fixture_encoder: Encoder, path: str, cams: list[int]) -> None:
+def test_fast_paths_equal_fp32_within_tolerance(
+    prepared: dict[str, InferenceEncoder], path: str, cams: list[int]
+) -> None:
     # The fixture bundle's small CNN; [0, 3, 0] repeats a camera (fused once, view_set_mask).
-    ref = InferenceEncoder(fixture_encoder, REFERENCE)
-    mu0, lv0 = _latents(ref, len(cams), cams)
-    mu, lv = _latents(InferenceEncoder(fixture_encoder, path), len(cams), cams)
+    mu0, lv0 = _latents(prepared[REFERENCE], len(cams), cams)
+    mu, lv = _latents(prepared[path], len(cams), cams)
     assert mu.dtype == lv.dtype == torch.float32 and mu.shape == mu0.shape == (1, 64)
     tol = tolerance(path)
     assert float((mu - mu0).abs().max()) <= tol
@@ -84,6 +92,8 @@ def test_resnet18_paths_equal_fp32_within_tolerance(views: int) -> None:
     cams = list(range(views))
     mu0, lv0 = _latents(ref, views, cams)
     for path in PATHS[1:]:
+        if path in COMPILED and views > 1:
+            continue  # compiling ResNet-18 is the slow part: once, at one view
         mu, lv = _latents(InferenceEncoder(enc, path), views, cams)
         err = max(float((mu - mu0).abs().max()), float((lv - lv0).abs().max()))
         assert err <= tolerance(path), (path, err)
@@ -104,14 +114,19 @@ def test_eager_is_the_encoder_bit_for_bit(fixture_encoder: Encoder) -> None:
 
 
 def test_preprocess_layouts_hold_the_same_values(fixture_encoder: Encoder) -> None:
+    # Every fast path normalises in the preprocessing with the encoder's own fp32 operations,
+    # so its input equals what the encoder computes from eager's input, bit for bit.
     rgb, depth = synthetic_views(fixture_encoder.input_shape, 3, seed=7)
+    raw = InferenceEncoder(fixture_encoder, "eager").preprocess(rgb, depth)
+    np.testing.assert_array_equal(raw[0, :, 3].numpy(), depth)
+    mean, std = fixture_encoder.in_mean, fixture_encoder.in_std
+    expected = (raw - mean[None, None, :, None, None]) / std[None, None, :, None, None]
     a = InferenceEncoder(fixture_encoder, "fp32").preprocess(rgb, depth)
     b = InferenceEncoder(fixture_encoder, "fp32-cl").preprocess(rgb, depth)
     assert a.shape == b.shape == (1, 3, 4, 96, 96)
-    assert torch.equal(a, b)
+    assert torch.equal(a, expected) and torch.equal(b, expected)
     assert a.is_contiguous()
     assert b[0].is_contiguous(memory_format=torch.channels_last)
-    np.testing.assert_array_equal(b[0, :, 3].numpy(), depth)
 
 
 def test_prepared_paths_leave_the_encoder_alone() -> None:
@@ -194,7 +209,7 @@ def test_auto_measures_every_allowed_path(fixture_encoder: Encoder) -> None:
     c = choose_paths(fixture_encoder, [1, 2], "auto", reps=3, budget_s=0.0, cpu=cpu_info(AVX2_ONLY))
     assert set(c.by_views) == {1, 2}
     for n in (1, 2):
-        assert set(c.measured[n]) == {"eager", "fp32", "fp32-cl"}
+        assert set(c.measured[n]) == {"eager", "fp32", "fp32-cl", "fp32-cl-compiled"}
         assert c.by_views[n] in c.measured[n]
         assert all(c.measured[n][p]["n"] == 3 for p in c.measured[n])
     rec = c.record()
@@ -212,6 +227,20 @@ def test_path_for_an_unmeasured_view_count() -> None:
     assert [c.path_for(n) for n in (1, 2, 3, 8)] == ["fp32", "fp32-cl", "fp32-cl", "fp32-cl"]
     c = PathChoice("auto", {2: "fp32", 4: "bf16-cl"}, 1, {})
     assert [c.path_for(n) for n in (1, 3, 5)] == ["fp32", "fp32", "bf16-cl"]
+    # A compiled path has graphs for its measured counts only: elsewhere its uncompiled twin.
+    c = PathChoice("auto", {1: "bf16-cl-compiled", 2: "fp32-cl-compiled"}, 1, {})
+    assert [c.path_for(n) for n in (1, 2, 3)] == ["bf16-cl-compiled", "fp32-cl-compiled", "fp32-cl"]
+
+
+def test_a_failing_compilation_is_left_out(fixture_encoder: Encoder, monkeypatch: pytest.MonkeyPatch) -> None:
+    def no_compiler(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("no C++ compiler")
+
+    monkeypatch.setattr(torch, "compile", no_compiler)
+    c = choose_paths(fixture_encoder, [1], "auto", reps=3, budget_s=0.0, cpu=cpu_info(AVX2_ONLY))
+    assert set(c.measured[1]) == {"eager", "fp32", "fp32-cl"}
+    assert c.unavailable == {"fp32-cl-compiled": "RuntimeError: no C++ compiler"}
+    assert c.record()["unavailable"] == c.unavailable
 
 
 def test_sensor_encoder_records_stages_and_path(fixture_encoder: Encoder) -> None:

@@ -211,9 +211,12 @@ class ClosedLoop:
         default)."""
         import torch
 
+        from obtrain.infer import SensorEncoder, preload_compiler
+
+        if encoder_path == "auto" or encoder_path.endswith("-compiled"):
+            preload_compiler()  # before anything renders (obtrain.infer.compiler_status)
         from obsim.generate import SceneGenerator
         from obtrain.encoder import load_encoder
-        from obtrain.infer import SensorEncoder
 
         self.cfg = cfg
         self.seed = seed

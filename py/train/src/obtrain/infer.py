@@ -5,34 +5,49 @@ Training and the experiments use :class:`obtrain.encoder.Encoder` as it is. The 
 (``obsim closed-loop``, ``bench/cycle.py``) encodes one view set at a time, where layout and
 precision decide the latency; it runs the encoder through one of these **paths**:
 
-========== =========================================================== ==================
-path       what                                                        tolerance vs eager
-========== =========================================================== ==================
-``eager``  the module as loaded, NCHW fp32 (what the closed loop ran   0 (the reference)
-           before), inference mode
-``fp32``   a copy with every Conv2d -> BatchNorm2d pair folded into    :data:`FP32_ATOL`
-           the convolution (``torch.fx`` conv-bn fusion), NCHW fp32
-``fp32-cl`` ``fp32`` with weights and input channels-last (NHWC; the   :data:`FP32_ATOL`
-           rendered HWC images become the input without a permute
-           copy)
-``bf16``   ``fp32`` with the backbone under CPU bf16 autocast; the     :data:`BF16_ATOL`
-           per-view features are cast back to fp32 before the fusion
-           mean and the linear layer to (mu, logvar), which run fp32
-``bf16-cl`` ``bf16`` channels-last                                     :data:`BF16_ATOL`
-========== =========================================================== ==================
+==================== ================================================= ==================
+path                 what                                              tolerance vs eager
+==================== ================================================= ==================
+``eager``            the module as loaded, NCHW fp32 (what the closed  0 (the reference)
+                     loop ran before), inference mode
+``fp32``             a copy with every Conv2d -> BatchNorm2d pair      :data:`FP32_ATOL`
+                     folded into the convolution (``torch.fx`` conv-bn
+                     fusion), NCHW fp32
+``fp32-cl``          ``fp32`` with weights and input channels-last     :data:`FP32_ATOL`
+                     (NHWC: the rendered HWC images fill the input
+                     without a permute copy)
+``bf16``             ``fp32`` with the per-view backbone under CPU     :data:`BF16_ATOL`
+                     bf16 autocast; its features return to fp32 before
+                     the fusion mean and the linear layer to
+                     (mu, logvar)
+``bf16-cl``          ``bf16`` channels-last                            :data:`BF16_ATOL`
+``fp32-cl-compiled`` ``fp32-cl`` with the backbone through             :data:`FP32_ATOL`
+                     ``torch.compile`` (inductor, ``freezing``: weights
+                     pre-packed for oneDNN, conv + pointwise fused),
+                     one static graph per view count, compiled at the
+                     warm-up
+``bf16-cl-compiled`` ``bf16-cl`` compiled the same way (bf16 weights   :data:`BF16_ATOL`
+                     pre-packed, AMX where present)
+==================== ================================================= ==================
 
-Tolerance: the largest absolute difference of any entry of mu and of logvar from the
-``eager`` path on the same input (the decision node replays the latent it received, so the
-path never affects replay; it moves the latent the node decides on by at most this much).
+Every path but ``eager`` also takes the input normalisation (``in_mean``/``in_std``) out of the
+module into the preprocessing, where it runs on the contiguous rows of the buffer (the same
+fp32 operations, so the same values: in a channels-last tensor the channel axis is innermost
+and only 4 wide, where torch's broadcasting is slow), and fuses a view set without duplicates
+by the plain mean (no gather; a set with a repeated camera keeps the masked mean).
 
 Choosing (:func:`choose_paths`): ``auto`` measures every allowed path at start on synthetic
 views of the encoder's shape, for each view count the sensor will encode (the first view set
 and the set after one sensed view), interleaved round-robin after two warm-up calls each, and
-takes the smallest median of preprocess + encode. bf16 paths are allowed only on a CPU with
-native bf16 (``avx512_bf16`` or ``amx_bf16`` in /proc/cpuinfo, and oneDNN reporting bf16
-support); a bf16 path is kept only when it beats the fastest fp32 path by more than
-:data:`BF16_MARGIN` (otherwise the exact path wins). A view count that was not measured uses the
-path of the nearest measured count. An explicit path name skips the measurement.
+takes the smallest median of preprocess + encode (the first warm-up call of a compiled path
+compiles its graph for that view count). bf16 paths are allowed only on a CPU with native bf16
+(``avx512_bf16`` or ``amx_bf16`` in /proc/cpuinfo, and oneDNN reporting bf16 support); a bf16
+path is kept only when it beats the fastest fp32 path by more than :data:`BF16_MARGIN`
+(otherwise the exact path wins). A compiled path that cannot be built (no C++ compiler, a
+process that rendered before importing torch's compiler: :func:`compiler_status`) is left out
+and recorded. A view count that was not measured uses the path of the nearest measured count,
+uncompiled. An explicit path name skips the measurement (a compiled one still compiles its
+graphs at start).
 """
 
 from __future__ import annotations
@@ -41,7 +56,9 @@ import contextlib
 import copy
 import math
 import os
+import shutil
 import statistics
+import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -56,7 +73,17 @@ from torch import nn
 
 from obtrain.encoder import POINT_LOGVAR, Encoder
 
-PATHS: tuple[str, ...] = ("eager", "fp32", "fp32-cl", "bf16", "bf16-cl")
+PATHS: tuple[str, ...] = (
+    "eager",
+    "fp32",
+    "fp32-cl",
+    "bf16",
+    "bf16-cl",
+    "fp32-cl-compiled",
+    "bf16-cl-compiled",
+)
+#: The paths that compile the backbone with inductor (need a C++ compiler; compiled per view count).
+COMPILED: tuple[str, ...] = ("fp32-cl-compiled", "bf16-cl-compiled")
 #: The reference path: the module as loaded (bit for bit what ``Encoder.forward`` gives).
 REFERENCE = "eager"
 #: Largest |mu - mu_eager| and |logvar - logvar_eager| of the fp32 paths (measured <= 2e-6).
@@ -148,6 +175,64 @@ def allowed_paths(encoder: Encoder, native_bf16: bool) -> list[str]:
     return [p for p in PATHS if native_bf16 or not p.startswith("bf16")]
 
 
+def compiler_status() -> str | None:
+    """None when this process can build the compiled paths, else why not.
+
+    torch's compiler imports triton, whose bundled LLVM crashes the process (a segmentation
+    fault, not an exception) when mesa's ``libLLVM`` is already loaded, as it is once MuJoCo has
+    rendered with EGL on llvmpipe; the other order is fine. So a process that renders imports the
+    compiler first (:func:`preload_compiler`, the closed loop does it before its first scene)."""
+    if "torch._dynamo" not in sys.modules:
+        try:
+            with open("/proc/self/maps") as f:
+                llvm = any("libLLVM" in line for line in f)
+        except OSError:
+            llvm = False
+        if llvm:
+            return (
+                "mesa's libLLVM is loaded (this process rendered before torch's compiler was imported; "
+                "importing it now would crash): call obtrain.infer.preload_compiler() before rendering"
+            )
+    cxx = os.environ.get("CXX") or next((c for c in ("g++", "c++", "clang++") if shutil.which(c)), None)
+    if cxx is None or shutil.which(cxx) is None:
+        return "no C++ compiler for torch inductor (g++, c++, clang++ or $CXX)"
+    return None
+
+
+def preload_compiler() -> str | None:
+    """Imports torch's compiler now (call it before anything renders); returns
+    :func:`compiler_status` (None: the compiled paths can be built)."""
+    status = compiler_status()
+    if status is None:
+        import torch._dynamo
+        import torch._inductor.config  # noqa: F401
+    return status
+
+
+class _PrenormalisedEncoder(Encoder):
+    """A fast path's prepared copy: its input arrives normalised (:meth:`InferenceEncoder.preprocess`)."""
+
+    def per_view(self, x: torch.Tensor) -> torch.Tensor:
+        out: torch.Tensor = self.backbone(x)
+        return out
+
+
+@contextlib.contextmanager
+def _compiled_call() -> Iterator[None]:
+    """The inductor settings every call of a compiled path runs under (a new view count compiles
+    there): freezing (weights folded and pre-packed), the current thread count baked into the
+    generated kernels (and into the compile cache key), and room for one graph per view count,
+    path and thread count in one process."""
+    import torch._dynamo.config as dynamo_config
+    import torch._inductor.config as inductor_config
+
+    with (
+        inductor_config.patch({"freezing": True, "cpp.threads": torch.get_num_threads()}),
+        dynamo_config.patch(recompile_limit=256, accumulated_recompile_limit=4096),
+    ):
+        yield
+
+
 def fold_batchnorm(module: nn.Module) -> nn.Module:
     """A copy of ``module`` (eval mode) with each Conv2d -> BatchNorm2d pair folded into the
     convolution (``torch.fx.experimental.optimization.fuse``, which follows the traced graph).
@@ -192,37 +277,70 @@ class InferenceEncoder:
             raise ValueError(
                 f"encoder path {path!r} needs an image encoder, got view shape {encoder.input_shape}"
             )
+        self.compiled = path in COMPILED
+        self.channels_last = self.channels_last or self.compiled
         if path == REFERENCE:
             self.module: Encoder = encoder
         else:
             m = copy.deepcopy(encoder).eval()
+            m.__class__ = _PrenormalisedEncoder
             m.backbone = fold_batchnorm(m.backbone)
             if path.startswith("bf16"):
                 m.backbone = _Bf16Backbone(m.backbone)
             if self.channels_last:
                 m = m.to(memory_format=torch.channels_last)
+            if self.compiled:
+                status = preload_compiler()
+                if status is not None:
+                    raise RuntimeError(status)
+                m.backbone = torch.compile(m.backbone, dynamic=False)  # type: ignore[assignment]
             self.module = m
         self.module.eval()
+        mean = encoder.in_mean.detach().float()
+        std = encoder.in_std.detach().float()
+        #: Per-channel (r, g, b, depth) divisor, mean and std of the preprocessing.
+        self._scale = torch.tensor([255.0, 255.0, 255.0, 1.0]) if image else torch.ones(0)
+        self._mean, self._std = mean, std
+        self._rows: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
     def preprocess(self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32]) -> torch.Tensor:
         """(1, V, 4, H, W) float observation of one view set: rgb (V, H, W, 3) u8, depth (V, H, W)
-        metres. Channels-last paths fill an NHWC buffer (the rendered layout) and hand the
-        encoder its NCHW view, so no permute copy is made."""
+        metres; RGB in [0, 1] (``eager``) or already normalised by the encoder's
+        ``in_mean``/``in_std`` (every other path; same fp32 operations, same values).
+        Channels-last paths fill an NHWC buffer (the rendered layout) and hand the encoder its
+        NCHW view, so no permute copy is made; the normalisation then runs on rows of W x 4
+        values."""
         if self.channels_last:
             v, h, w = depth.shape
             buf = torch.empty((v, h, w, 4), dtype=torch.float32)
-            torch.div(torch.from_numpy(np.ascontiguousarray(rgb)), 255.0, out=buf[..., :3])
+            buf[..., :3] = torch.from_numpy(np.ascontiguousarray(rgb))
             buf[..., 3] = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))
+            scale, mean, std = self._row_constants(w)
+            rows = buf.view(v * h, w * 4)
+            rows.div_(scale).sub_(mean).div_(std)
             return buf.permute(0, 3, 1, 2)[None]
         x = torch.from_numpy(np.ascontiguousarray(rgb)).float().div_(255.0).permute(0, 3, 1, 2)
         d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[:, None]
-        return torch.cat([x, d], dim=1)[None]
+        obs = torch.cat([x, d], dim=1)
+        if self.path != REFERENCE:
+            obs = (obs - self._mean[None, :, None, None]) / self._std[None, :, None, None]
+        return obs[None]
+
+    def _row_constants(self, w: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(W * 4,) divisor, mean and std rows of an NHWC image row."""
+        if w not in self._rows:
+            self._rows[w] = (self._scale.repeat(w), self._mean.repeat(w), self._std.repeat(w))
+        return self._rows[w]
 
     def __call__(
         self, obs: torch.Tensor, mask: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mu, logvar), each (B, d) fp32, as :meth:`Encoder.forward` (inference mode)."""
-        with torch.inference_mode():
+        """(mu, logvar), each (B, d) fp32, as :meth:`Encoder.forward` (inference mode) on the
+        output of :meth:`preprocess`."""
+        if self.path != REFERENCE and mask is not None and bool(mask.all()):
+            mask = None  # every view selected: the plain mean, no gather
+        ctx = _compiled_call() if self.compiled else contextlib.nullcontext()
+        with torch.inference_mode(), ctx:
             mu, logvar = self.module(obs, mask)
             if self.reference.point_estimate:
                 logvar = torch.full_like(logvar, POINT_LOGVAR)
@@ -253,6 +371,7 @@ def measure_paths(
     warmup: int = 2,
     prepared: dict[str, InferenceEncoder] | None = None,
     extra: Callable[[str, torch.Tensor, torch.Tensor], None] | None = None,
+    failures: dict[str, str] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Preprocess + encode of one ``views``-view set on each path, interleaved round-robin
     (so load from other processes hits all paths alike) after ``warmup`` calls each.
@@ -260,18 +379,30 @@ def measure_paths(
     Stops after ``reps`` rounds or once ``budget_s`` has passed (at least 3 rounds). Returns per
     path ``{"n", "preprocess_ms", "encode_ms", "total_ms"}`` (medians) and the raw totals
     (``samples_ms``). ``extra(path, mu, logvar)`` runs after each timed encode, untimed here
-    (the cycle benchmark times its IPC through it)."""
+    (the cycle benchmark times its IPC through it). A compiled path whose compilation fails
+    (no C++ compiler, an inductor error) is left out and its error kept in ``failures``."""
     rgb, depth = synthetic_views(encoder.input_shape, views)
     cams = list(range(views))
     from obtrain.encoder import view_set_mask
 
     mask = view_set_mask([cams])
     prepared = prepared if prepared is not None else {}
+    ok: list[str] = []
     for p in paths:
-        if p not in prepared:
-            prepared[p] = InferenceEncoder(encoder, p)
-        for _ in range(warmup):
-            prepared[p](prepared[p].preprocess(rgb, depth), mask)
+        try:
+            if p not in prepared:
+                prepared[p] = InferenceEncoder(encoder, p)
+            for _ in range(warmup):
+                prepared[p](prepared[p].preprocess(rgb, depth), mask)
+        except Exception as e:
+            if p not in COMPILED:
+                raise
+            prepared.pop(p, None)
+            if failures is not None:
+                failures[p] = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200] if str(e) else ''}"
+            continue
+        ok.append(p)
+    paths = ok
     pre: dict[str, list[float]] = {p: [] for p in paths}
     enc: dict[str, list[float]] = {p: [] for p in paths}
     t_start = time.perf_counter()
@@ -329,13 +460,17 @@ class PathChoice:
     measured: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
     """view count -> path -> medians (``auto`` only)."""
     seconds: float = 0.0
+    unavailable: dict[str, str] = field(default_factory=dict)
+    """Compiled paths left out of the measurement, with the error of their compilation."""
 
     def path_for(self, views: int) -> str:
-        """The path for a ``views``-view set (nearest measured count; ties: the smaller)."""
+        """The path for a ``views``-view set: its own, or for a count that was not measured the
+        nearest measured count's (ties: the smaller), uncompiled (a compiled path's graphs are
+        built at start for the measured counts only, so no frame waits for a compilation)."""
         if views in self.by_views:
             return self.by_views[views]
         n = min(self.by_views, key=lambda k: (abs(k - views), k))
-        return self.by_views[n]
+        return self.by_views[n].removesuffix("-compiled")
 
     def record(self) -> dict[str, Any]:
         """JSON-ready summary (the closed loop's ``encoder_inference``)."""
@@ -352,6 +487,7 @@ class PathChoice:
                 for k, v in sorted(self.measured.items())
             },
             "selection_s": round(self.seconds, 3),
+            "unavailable": dict(self.unavailable),
             "cpu": self.cpu,
         }
 
@@ -385,11 +521,15 @@ def choose_paths(
     t0 = time.perf_counter()
     measured: dict[int, dict[str, dict[str, float]]] = {}
     by_views: dict[int, str] = {}
+    failures: dict[str, str] = {}
     for n in counts:
-        res = measure_paths(encoder, paths, n, reps=reps, budget_s=budget_s, prepared=prepared)
+        res = measure_paths(
+            encoder, paths, n, reps=reps, budget_s=budget_s, prepared=prepared, failures=failures
+        )
+        paths = [p for p in paths if p not in failures]
         measured[n] = {p: {k: v for k, v in r.items() if k != "samples_ms"} for p, r in res.items()}
         by_views[n] = pick({p: float(r["total_ms"]) for p, r in res.items()})
-    return PathChoice("auto", by_views, threads, cpu, measured, time.perf_counter() - t0)
+    return PathChoice("auto", by_views, threads, cpu, measured, time.perf_counter() - t0, failures)
 
 
 class SensorEncoder:
@@ -404,6 +544,14 @@ class SensorEncoder:
         self._prepared = {
             p: prepared.get(p) or InferenceEncoder(encoder, p) for p in sorted(set(choice.by_views.values()))
         }
+        # Compiled paths build their graph for every chosen view count now, not at a frame.
+        for n, p in choice.by_views.items():
+            if p in COMPILED and len(encoder.input_shape) == 3:
+                from obtrain.encoder import view_set_mask
+
+                ie = self._prepared[p]
+                rgb, depth = synthetic_views(encoder.input_shape, n)
+                ie(ie.preprocess(rgb, depth), view_set_mask([list(range(n))]))
         #: Stage times (ms) and path of the last :meth:`encode`.
         self.last_preprocess_ms = math.nan
         self.last_encode_ms = math.nan
@@ -457,6 +605,7 @@ def torch_threads(n: int) -> Iterator[None]:
 __all__ = [
     "BF16_ATOL",
     "BF16_MARGIN",
+    "COMPILED",
     "FP32_ATOL",
     "PATHS",
     "REFERENCE",
@@ -465,10 +614,12 @@ __all__ = [
     "SensorEncoder",
     "allowed_paths",
     "choose_paths",
+    "compiler_status",
     "cpu_info",
     "fold_batchnorm",
     "measure_paths",
     "pick",
+    "preload_compiler",
     "synthetic_views",
     "tolerance",
     "torch_threads",
