@@ -136,7 +136,7 @@ enum Command {
         #[arg(long, default_value_t = 0.9)]
         feedback: f64,
         /// Fraction of that feedback sent as PROBE feedback.
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(long, default_value_t = 0.3)]
         probe: f64,
         /// Seed of the traffic mix.
         #[arg(long, default_value_t = 0)]

@@ -573,6 +573,14 @@ pub fn soak(opts: &SoakOptions) -> Result<Value> {
                 .filter_map(|s| s["rss_kb"].as_u64())
                 .collect();
             let node = node_minutes.get(i).map_or(Value::Null, |v| latency_summary(v));
+            let in_minute: Vec<&Value> =
+                samples.iter().filter(|s| (s["t_s"].as_f64().unwrap_or(0.0) / 60.0) as usize == i).collect();
+            let loads: Vec<f64> = in_minute.iter().filter_map(|s| s["loadavg_1m"].as_f64()).collect();
+            let cpu = |s: Option<&&Value>| s.and_then(|s| Some((s["t_s"].as_f64()?, s["node_cpu_s"].as_f64()?)));
+            let node_cpu = match (cpu(in_minute.first()), cpu(in_minute.last())) {
+                (Some((t0, c0)), Some((t1, c1))) if t1 > t0 => Some((c1 - c0) / (t1 - t0)),
+                _ => None,
+            };
             json!({
                 "minute": i,
                 "latents_sent": m.sent,
@@ -582,6 +590,8 @@ pub fn soak(opts: &SoakOptions) -> Result<Value> {
                 "round_trip": latency_summary(&m.rtt_ns),
                 "node_recv_to_publish": node,
                 "rss_kb_max": rss.iter().max(),
+                "loadavg_1m_mean": (!loads.is_empty()).then(|| loads.iter().sum::<f64>() / loads.len() as f64),
+                "node_cpu_fraction": node_cpu,
                 "full": i < full_minutes.max(1),
             })
         })
@@ -605,8 +615,12 @@ pub fn soak(opts: &SoakOptions) -> Result<Value> {
             .next_back()
     };
     let rss_warm = rss_at(warmup_s);
-    let rss_end =
-        samples.iter().filter_map(|s| s["rss_kb"].as_u64()).max().map(|m| m.max(final_rss.map_or(0, |r| r.0)));
+    let rss_end = samples
+        .iter()
+        .filter(|s| s["t_s"].as_f64().unwrap_or(0.0) >= warmup_s)
+        .filter_map(|s| s["rss_kb"].as_u64())
+        .max()
+        .map(|m| m.max(final_rss.map_or(0, |r| r.0)));
     let growth = match (rss_warm, rss_end) {
         (Some(a), Some(b)) if a > 0 => Some((b as f64 - a as f64) / a as f64),
         _ => None,
