@@ -373,19 +373,37 @@ fn seeds(fx: &Fixture) -> Vec<(&'static str, String, Vec<u8>)> {
     out
 }
 
+/// The committed seed corpora of `fuzz/` are the generator's output (a drift test, like
+/// `layout_file_is_current`): after changing the harness, rerun with `OB_WRITE_FUZZ_SEEDS=1`
+/// to rewrite them, then commit `fuzz/seeds/`. The `mcap_log` seeds are MCAP files whose
+/// record times are the wall clock, so for them only their presence is compared (every
+/// committed seed passing its target is `every_committed_seed_passes_its_target`).
 #[test]
-#[ignore = "writes the seed corpora of fuzz/ (run by hand after changing the harness)"]
-fn write_fuzz_seeds() {
+fn fuzz_seeds_are_current() {
     let fx = Fixture::new().unwrap();
     let dir = seeds_dir();
-    for (target, _) in TARGETS {
-        let d = dir.join(target);
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
+    let write = std::env::var_os("OB_WRITE_FUZZ_SEEDS").is_some();
+    if write {
+        for (target, _) in TARGETS {
+            let d = dir.join(target);
+            let _ = std::fs::remove_dir_all(&d);
+            std::fs::create_dir_all(&d).unwrap();
+        }
     }
+    let mut stale = Vec::new();
     for (target, name, data) in seeds(&fx) {
-        std::fs::write(dir.join(target).join(name), data).unwrap();
+        let path = dir.join(target).join(&name);
+        if write {
+            std::fs::write(&path, &data).unwrap();
+        } else {
+            let got = std::fs::read(&path).ok();
+            let same = if target == "mcap_log" { got.is_some() } else { got.as_deref() == Some(&data[..]) };
+            if !same {
+                stale.push(format!("{target}/{name}"));
+            }
+        }
     }
+    assert!(stale.is_empty(), "seed files differ from the generator (OB_WRITE_FUZZ_SEEDS=1 rewrites them): {stale:?}");
 }
 
 #[test]
