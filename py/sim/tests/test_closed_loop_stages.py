@@ -12,42 +12,15 @@ import re
 
 import numpy as np
 import pytest
+from scripted_node import BUNDLE, ScriptedServices
 
 from obsim.closed_loop import STAGES, ClosedLoop, SceneRecord, summarise, summary_text
-from obsim.config import SimConfig, repository_root
-from obsim.msg import SENSE_RESPONSE, VERDICT_ACT, VERDICT_SENSE, DecisionMsg, FeedbackMsg, LatentMsg
+from obsim.config import SimConfig
+from obsim.msg import SENSE_RESPONSE, LatentMsg
 from obtrain.infer import COMPILED, PATHS, cpu_info, preload_compiler, tolerance
 
 # torch's compiler must be imported before anything renders (obtrain.infer.compiler_status).
 COMPILER = preload_compiler()
-
-BUNDLE = repository_root() / "tests" / "fixtures" / "bundle-tiny"
-
-
-class ScriptedServices:
-    """Answers the first latent with sense (viewpoint 5), the second with act (candidate 0)."""
-
-    prefix = "scripted"
-
-    def __init__(self) -> None:
-        self.latents: list[LatentMsg] = []
-        self.feedback: list[FeedbackMsg] = []
-
-    def send_latent(self, msg: LatentMsg) -> None:
-        self.latents.append(LatentMsg.from_buffer_copy(msg))
-
-    def send_feedback(self, msg: FeedbackMsg) -> None:
-        self.feedback.append(FeedbackMsg.from_buffer_copy(msg))
-
-    def wait_decision(self, seq: int, timeout_s: float = 30.0) -> DecisionMsg:
-        d = DecisionMsg()
-        d.seq, d.scene_id = seq, self.latents[-1].scene_id
-        first = len(self.latents) == 1
-        d.verdict = VERDICT_SENSE if first else VERDICT_ACT
-        d.viewpoint = 5 if first else -1
-        d.action_index = -1 if first else 0
-        d.s, d.q_hat = 0.5, 0.5
-        return d
 
 
 def _run(cfg: SimConfig, path: str) -> tuple[SceneRecord, ScriptedServices, ClosedLoop]:
