@@ -56,6 +56,7 @@ from obtrain.data import Dataset, Fold, load_dataset
 from obtrain.encoder import Encoder, build_encoder
 from obtrain.export import git_commit
 from obtrain.head import OutcomeHead
+from obtrain.infer import NATIVE_BF16_FLAGS, cpu_info
 from obtrain.loss import (
     OUTCOMES,
     LossWeights,
@@ -217,8 +218,6 @@ def build_model(config: FitConfig, view_shape: tuple[int, ...], init_weights: Pa
     return OutcomeModel(encoder, head, constant_z=config.train.constant_z)
 
 
-#: /proc/cpuinfo flags of native bf16 compute: AVX512_BF16 dot products, AMX bf16 tiles.
-NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 #: The /proc/cpuinfo flags recorded with a run and the benchmark (the ones that decide speed).
 ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "amx_bf16")
 #: Encoders for which ``autocast = "auto"`` picks bf16 on a native-bf16 CPU: the CNNs, whose
@@ -234,34 +233,17 @@ OLD_PATH: dict[str, object] = {
 
 
 def cpu_isa(cpuinfo_text: str | None = None) -> dict[str, Any]:
-    """The CPU as the speed options see it: model name, torch's kernel capability, the
-    :data:`ISA_FLAGS` present, and ``native_bf16`` (a :data:`NATIVE_BF16_FLAGS` flag and oneDNN
-    reporting bf16 support). ``cpuinfo_text`` replaces /proc/cpuinfo (tests); a system without
-    it (not Linux) has no flags, so no native bf16."""
-    if cpuinfo_text is None:
-        try:
-            with open("/proc/cpuinfo") as f:
-                cpuinfo_text = f.read()
-        except OSError:
-            cpuinfo_text = ""
-    model, flags = "", set[str]()
-    for line in cpuinfo_text.splitlines():  # the first processor's lines
-        key, _, value = line.partition(":")
-        if key.strip() == "model name" and not model:
-            model = value.strip()
-        elif key.strip() == "flags" and not flags:
-            flags = set(value.split())
-    model = model or platform.processor() or "unknown"
-    try:
-        onednn_bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        onednn_bf16 = False
+    """The CPU as the speed options see it, from the one detector :func:`obtrain.infer.cpu_info`:
+    model name, torch's kernel capability, the :data:`ISA_FLAGS` present, and ``native_bf16`` (a
+    :data:`NATIVE_BF16_FLAGS` flag and oneDNN reporting bf16 support). ``cpuinfo_text`` replaces
+    /proc/cpuinfo (tests); a system without it (not Linux) has no flags, so no native bf16."""
+    info = cpu_info(cpuinfo_text)
     return {
-        "cpu": model,
-        "capability": torch.backends.cpu.get_cpu_capability(),
-        "flags": [f for f in ISA_FLAGS if f in flags],
-        "onednn_bf16": onednn_bf16,
-        "native_bf16": bool(flags & set(NATIVE_BF16_FLAGS)) and onednn_bf16,
+        "cpu": info["cpu"],
+        "capability": info["torch_cpu_capability"],
+        "flags": [f for f in ISA_FLAGS if f in info["isa_flags"]],
+        "onednn_bf16": info["onednn_bf16"],
+        "native_bf16": info["native_bf16"],
     }
 
 

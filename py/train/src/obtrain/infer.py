@@ -105,6 +105,8 @@ ISA_FLAGS: tuple[str, ...] = (
     "amx_int8",
 )
 
+#: The flags that make bf16 native (with oneDNN reporting bf16 support).
+NATIVE_BF16_FLAGS: tuple[str, ...] = ("avx512_bf16", "amx_bf16")
 #: Environment variables that cap the ISA torch and oneDNN use (recorded by :func:`cpu_info`).
 ISA_LIMIT_ENV: tuple[str, ...] = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA")
 
@@ -153,7 +155,7 @@ def cpu_info(cpuinfo_text: str | None = None) -> dict[str, Any]:
         onednn_bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except Exception:  # pragma: no cover - torch without oneDNN
         onednn_bf16 = False
-    native = bool({"avx512_bf16", "amx_bf16"} & flags) and onednn_bf16
+    native = bool(set(NATIVE_BF16_FLAGS) & flags) and onednn_bf16
     return {
         "cpu": model or "unknown",
         "cores": os.cpu_count(),
