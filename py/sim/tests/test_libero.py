@@ -32,8 +32,9 @@ from obsim.objects import (
     libero_placement_quat,
     quat_to_matrix,
 )
+from obsim.physics import sample_physics
 from obsim.report import report
-from obsim.scene import SceneModel, sample_physics
+from obsim.scene import SceneModel
 
 NAMES = [
     "alphabet_soup", "bbq_sauce", "butter", "chocolate_pudding", "cookies", "cream_cheese", "ketchup",

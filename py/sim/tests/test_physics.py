@@ -19,8 +19,9 @@ from scipy.stats import fisher_exact
 
 from obsim.config import SimConfig, load_gripper_geometry, resolve_gripper_path
 from obsim.objects import procedural_corpus, quat_to_matrix
+from obsim.physics import Physics
 from obsim.rollout import GraspExecutor
-from obsim.scene import Physics, SceneModel
+from obsim.scene import SceneModel
 
 
 @pytest.fixture(scope="module")

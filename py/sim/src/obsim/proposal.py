@@ -59,7 +59,9 @@ by the gripper's symmetry (a turn by pi about the approach swaps the jaws).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import numpy.typing as npt
@@ -163,7 +165,7 @@ class Admissible:
         for k in self.horizontal:
             ax = self.rot[:, k]
             yaw_axis = math.atan2(float(ax[1]), float(ax[0]))
-            dmax = self._largest(p.yaw_tolerance_rad, lambda d, yk=yaw_axis: self._opening_ok(yk, d))
+            dmax = self._largest(p.yaw_tolerance_rad, partial(self._opening_ok, yaw_axis))
             if dmax is None:
                 continue
             ptop = self._largest(
@@ -174,7 +176,7 @@ class Admissible:
             for sign in (1, -1):
                 tmax = self._largest(
                     p.side_tilt_max_rad,
-                    lambda t, kk=k, yk=yaw_axis, dm=dmax, sg=sign: self._side_ok(kk, yk, dm, sg, t),
+                    partial(self._side_ok, k, yaw_axis, dmax, sign),
                 )
                 if tmax is not None:
                     fams.append(Family(k, "side", sign, yaw_axis, dmax, tmax))
@@ -183,9 +185,8 @@ class Admissible:
     # -- bounds ------------------------------------------------------------
 
     @staticmethod
-    def _largest(limit: float, ok: object) -> float | None:
+    def _largest(limit: float, ok: Callable[[float], bool]) -> float | None:
         """The largest grid value v in [0, limit] with ok(u) for every grid u <= v (None if not ok(0))."""
-        assert callable(ok)
         best = None
         for v in np.linspace(0.0, limit, _GRID):
             if not (ok(float(v)) and ok(-float(v))):

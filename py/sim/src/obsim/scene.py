@@ -37,9 +37,7 @@ from scipy.spatial.transform import Rotation
 from obsim.config import GripperGeometry, SimConfig
 from obsim.gripper import gripper_mjcf
 from obsim.objects import ObjectSpec, quat_to_matrix
-from obsim.physics import ObjectBody, Physics, apply_physics, sample_physics
-
-__all__ = ["Physics", "SceneModel", "build_mjcf", "camera_intrinsics", "camera_poses", "sample_physics"]
+from obsim.physics import ObjectBody, Physics, apply_physics
 
 FloatArray = npt.NDArray[np.float64]
 
