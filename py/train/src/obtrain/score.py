@@ -26,13 +26,17 @@ F32 = npt.NDArray[np.float32]
 
 
 @torch.no_grad()
-def encode_fold(encoder: Encoder, fold: Fold, batch_size: int = 512) -> tuple[F32, F32]:
-    """(mu, logvar), each (S, d) f32, of every scene of the fold."""
+def encode_fold(
+    encoder: Encoder, fold: Fold, batch_size: int = 512, views: int | None = None
+) -> tuple[F32, F32]:
+    """(mu, logvar), each (S, d) f32, of every scene of the fold; ``views`` fuses the first that
+    many ring views (default: the encoder's own view set)."""
     state_input = encoder.config.encoder == "state_mlp"
+    n_views = encoder.config.views if views is None else views
     mus, lvs = [], []
     for start in range(0, fold.n_scenes, batch_size):
         idx = np.arange(start, min(start + batch_size, fold.n_scenes))
-        mu, logvar = encoder(fold.observations(idx, encoder.config.views, state_input))
+        mu, logvar = encoder(fold.observations(idx, n_views, state_input))
         mus.append(mu.float().numpy())
         lvs.append(logvar.float().numpy())
     mu_all = np.concatenate(mus).astype(np.float32)

@@ -204,19 +204,19 @@ def sense_threshold(
 
     if not 0.0 < quantile < 1.0:
         raise ValueError(f"quantile must be in (0, 1), got {quantile}")
+    from obtrain.score import encode_fold
+
     encoder = load_encoder(bundle)
     head = ob.Head.load(bundle)
     f = load_dataset(data, (fold,)).folds[fold]
-    us = np.empty(f.n_scenes)
     with torch.inference_mode():
-        for start in range(0, f.n_scenes, 64):
-            idx = np.arange(start, min(start + 64, f.n_scenes))
-            mu, lv = encoder(f.observations(idx, views))
-            if encoder.point_estimate:
-                lv = torch.full_like(lv, POINT_LOGVAR)
-            mu_np, lv_np = mu.float().numpy(), lv.float().numpy()
-            for r, i in enumerate(idx):
-                us[i] = ambiguity(head, mu_np[r], lv_np[r], f.actions[i].astype(np.float32), k, seed, int(i))
+        mu, lv = encode_fold(encoder, f, views=views)
+    us = np.array(
+        [
+            ambiguity(head, mu[i], lv[i], f.actions[i].astype(np.float32), k, seed, i)
+            for i in range(f.n_scenes)
+        ]
+    )
     qs = (0.1, 0.25, 0.5, 0.75, 0.9)
     return {
         "fold": fold,
