@@ -116,3 +116,14 @@ def test_summary_has_the_stage_keys_and_table(
     assert "stages (ms)" in text and "encoder path eager x2" in text
     for _, label in STAGES:
         assert label in text
+
+
+def test_the_command_line_offers_every_encoder_path() -> None:
+    # obsim closed-loop --encoder-path spells the choices out (no torch import at parse time):
+    # they must be auto plus exactly obtrain.infer.PATHS, in order.
+    from obsim.cli import ENCODER_PATH_CHOICES, _parser
+
+    assert ENCODER_PATH_CHOICES == ("auto", *PATHS)
+    argv = ["closed-loop", "--bundle", "b", "--scenes", "1", "--encoder-path", COMPILED[0]]
+    args = _parser().parse_args(argv)
+    assert args.encoder_path == COMPILED[0]

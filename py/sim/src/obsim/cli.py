@@ -15,6 +15,19 @@ import sys
 from obsim.config import ConfigError, load_config
 from obsim.objects import AssetError, CorpusError
 
+#: ``--encoder-path``: ``auto`` and obtrain.infer.PATHS, spelled out here so that parsing the command
+#: line does not import torch (a test checks the two agree).
+ENCODER_PATH_CHOICES: tuple[str, ...] = (
+    "auto",
+    "eager",
+    "fp32",
+    "fp32-cl",
+    "bf16",
+    "bf16-cl",
+    "fp32-cl-compiled",
+    "bf16-cl-compiled",
+)
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -70,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--encoder-path",
         default="auto",
-        choices=["auto", "eager", "fp32", "fp32-cl", "bf16", "bf16-cl"],
+        choices=ENCODER_PATH_CHOICES,
         help="the encoder's inference path (obtrain.infer; default auto: the fastest measured at start, "
         "bf16 only on a CPU with native bf16)",
     )
