@@ -25,7 +25,7 @@ import pytest
 from obtrain.config import load_fit_config
 from obtrain.experiments import EXPERIMENTS, UnknownExperimentError, load_experiment, parse_experiments
 from obtrain.experiments.common import RESULTS_SCHEMA, EvalConfig, estimate, risk_coverage
-from obtrain.experiments.study import fit_plan, load_study_config, variant_overrides
+from obtrain.experiments.study import fit_plan, fit_scale, load_study_config, variant_overrides
 from obtrain.metrics import best_accuracy
 
 REPO = Path(__file__).resolve().parents[3]
@@ -116,6 +116,21 @@ def test_every_variant_of_the_study_is_a_valid_fit_config() -> None:
         'model.encoder="state_mlp"',
         "model.mlp_hidden=[256, 256]",
     ]
+
+
+def test_the_study_trains_its_small_fits_on_the_first_scenes() -> None:
+    # configs/study/study.toml: the main model (both seeds) and the two baselines E7/E8 compare it
+    # with see the whole training fold; every other fit sees the first small_fit_scenes scenes.
+    cfg = load_study_config(REPO / "configs/study/study.toml")
+    assert cfg.small_fit_scenes == 520
+    plan = fit_plan(cfg)
+    full = {"main", "main-seed1", "point-estimate", "uniform-budget"}
+    for name, overrides in plan.items():
+        fc = load_fit_config(REPO / cfg.train_config, overrides)
+        assert fc.train.max_train_scenes == (0 if name in full else 520), name
+        assert fit_scale(cfg, name) == ("full" if name in full else "first 520 scenes")
+    small = fit_plan(load_study_config(SMALL))  # no small_fit_scenes: no fit is cut
+    assert not any(o.startswith("train.max_train_scenes") for ov in small.values() for o in ov)
 
 
 # --------------------------------------------------------------------------- the study

@@ -57,6 +57,10 @@ class StudyConfig:
     variants: tuple[str, ...]
     beta_sweep: tuple[float, ...]
     loo_objects: tuple[int, ...]
+    small_fit_scenes: int
+    """``train.max_train_scenes`` of every fit not in ``full_scale`` (0: all fits see every scene)."""
+    full_scale: tuple[str, ...]
+    """Fits trained on the whole training fold (the main model and its seeds always are)."""
     corpora: tuple[CorpusSpec, ...]
     synthetic: dict[str, Any]
     eval: dict[str, Any] = field(default_factory=dict)
@@ -107,6 +111,8 @@ def load_study_config(path: Path) -> StudyConfig:
         variants=tuple(str(v) for v in tr.get("variants", [])),
         beta_sweep=beta,
         loo_objects=loo,
+        small_fit_scenes=int(tr.get("small_fit_scenes", 0)),
+        full_scale=tuple(str(v) for v in tr.get("full_scale", [])),
         corpora=corpora,
         synthetic=dict(raw.get("synthetic", {})),
         eval=ev,
@@ -148,7 +154,18 @@ def fit_plan(cfg: StudyConfig) -> dict[str, list[str]]:
         plan[f"beta-{b:g}"] = [f"train.beta_succ={b!r}", f"train.seed={seed0}"]
     for o in cfg.loo_objects:
         plan[f"loo-{o}"] = [f"train.exclude_objects=[{o}]", f"train.seed={seed0}"]
+    if cfg.small_fit_scenes > 0:
+        for name, overrides in plan.items():
+            if fit_scale(cfg, name) != "full":
+                overrides.insert(0, f"train.max_train_scenes={cfg.small_fit_scenes}")
     return plan
+
+
+def fit_scale(cfg: StudyConfig, name: str) -> str:
+    """``"full"`` or ``"first N scenes"``: the training scenes a fit of this plan sees."""
+    if cfg.small_fit_scenes <= 0 or name == "main" or name.startswith("main-seed") or name in cfg.full_scale:
+        return "full"
+    return f"first {cfg.small_fit_scenes} scenes"
 
 
 def _obtrain() -> list[str]:
@@ -308,6 +325,7 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
         "timings_s": timings,
         "fits_run": fits_run,
         "fits_reused": fits_reused,
+        "fit_scale": {name: fit_scale(cfg, name) for name in fit_plan(cfg)},
         "corpora": [spec.name for spec in cfg.corpora],
         "experiments": experiments,
     }
