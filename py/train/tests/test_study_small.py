@@ -96,6 +96,9 @@ def test_results_doc_keeps_the_discussion_beside_the_json(tmp_path: Path) -> Non
     text = write_results_doc(tmp_path, tmp_path / "r.md", meta).read_text()
     assert "## Where ours agrees\n\nE3 only.\n" in text
     assert text.index("Where ours agrees") > text.index("Intervals are 95%")
+    meta["fit_scale"] = {"main": "full", "d16": "first 520 scenes", "k1": "first 520 scenes"}
+    text = write_results_doc(tmp_path, tmp_path / "r.md", meta).read_text()
+    assert "Fit scale: main train on the whole training fold; d16, k1 on the first 520 scenes" in text
 
 
 def test_every_variant_of_the_study_is_a_valid_fit_config() -> None:

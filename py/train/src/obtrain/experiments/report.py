@@ -664,6 +664,24 @@ def headline_checks(res: Path) -> list[tuple[str, bool | None, str]]:
     return out
 
 
+def _fit_scale_lines(meta: dict[str, Any]) -> list[str]:
+    """The fits that saw fewer training scenes than the main model (study.json ``fit_scale``)."""
+    scale: dict[str, str] = meta.get("fit_scale") or {}
+    small: dict[str, list[str]] = {}
+    for name, how in scale.items():
+        if how != "full":
+            small.setdefault(how, []).append(name)
+    if not small:
+        return []
+    full = ", ".join(n for n, how in scale.items() if how == "full")
+    parts = "; ".join(f"{', '.join(names)} on the {how} of the training fold" for how, names in small.items())
+    return [
+        f"Fit scale: {full} train on the whole training fold; {parts}. A comparison of the main "
+        "model with one of these mixes the variant's effect with that of less data.",
+        "",
+    ]
+
+
 def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
     lines = [
         "# Results: the study beside the paper",
@@ -675,6 +693,7 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
         f"{meta.get('timings_s', {}).get('total', 0):.0f} s (fits run {meta.get('fits_run', '?')}, reused "
         f"from an earlier invocation {meta.get('fits_reused', '?')}).",
         *([f"Note: {meta['note']}.", ""] if meta.get("note") else []),
+        *_fit_scale_lines(meta),
         *(
             [
                 "This page comes from the CI-scale run (`make study-small`): a 481-scene corpus and "
