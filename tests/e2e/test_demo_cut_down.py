@@ -3,8 +3,9 @@ config (13 scenes) with the tiny training config (2 epochs), and a 4-scene close
 generate, fit, export, calibrate (selected-action, alpha 0.5: the 2-scene calibration fold),
 acquisition, sense-threshold (the node config copy with tau_u), closed loop against a spawned
 node, inspect, replay. Checks the summary's keys (the always-act counterfactual beside success
-when acting), that the node config copy differs from configs/node.toml only in tau_u, and that
-replay is identical. No outcome value is asserted: the model is too small for one."""
+when acting; every stage of the stage table, which is printed), that the node config copy
+differs from configs/node.toml only in tau_u, and that replay is identical. No outcome value is
+asserted: the model is too small for one."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ import pytest
 
 from .conftest import ROOT
 
-pytest.importorskip("obsim.closed_loop")
+closed_loop = pytest.importorskip("obsim.closed_loop")
 pytest.importorskip("obtrain.sensing")
 
 SCENES = 4
@@ -77,10 +78,19 @@ def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
     log, result = tmp_path / "decisions.mcap", tmp_path / "closed_loop.json"
     loop = ["--bundle", str(bundle), "--config", sim, "--scenes", str(SCENES), "--seed", "0"]
     node = ["--spawn-node", str(node_bin), "--node-config", str(node_cfg), "--node-log", str(log)]
-    _run([*py, "obsim.cli", "closed-loop", *loop, *node, "--out", str(result), "--quiet"], env)
+    printed = _run([*py, "obsim.cli", "closed-loop", *loop, *node, "--out", str(result), "--quiet"], env)
     summary = json.loads(result.read_text())["summary"]
     for key in SUMMARY_KEYS:
         assert key in summary, key
+    # The stage table (issue 20, docs/sensing.md): every stage's p50/p99 in the JSON, measured for
+    # each stage every scene passes (the node's own receive-to-publish from its log), and printed.
+    assert "stages (ms)" in printed
+    for stem, label in closed_loop.STAGES:
+        assert f"{stem}_p50" in summary and f"{stem}_p99" in summary, stem
+        assert label in printed, label
+        if stem != "execute_ms":  # only acted scenes execute
+            assert summary["stage_n"][stem] >= SCENES and summary[f"{stem}_p50"] > 0, stem
+    assert sum(summary["encoder_paths"].values()) >= SCENES
     assert summary["scenes"] == SCENES and summary["always_act_scenes"] == SCENES
     assert 0.0 <= summary["success_always_act"] <= 1.0
     inspect = _run([str(node_bin), "inspect", str(log)], env)
