@@ -1,4 +1,4 @@
-//! `calibration.json` (DESIGN §3).
+//! `calibration.json` (docs/conformal.md, "`calibration.json`").
 //!
 //! ```json
 //! {

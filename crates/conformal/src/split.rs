@@ -224,7 +224,7 @@ impl Filter {
 }
 
 /// A calibration: protocol, level, and the `n` unit scores sorted ascending.
-/// This is the content of `calibration.json` (DESIGN §3).
+/// This is the content of `calibration.json` (docs/conformal.md, "`calibration.json`").
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
     pub(crate) alpha: f64,

@@ -1,4 +1,4 @@
-//! `calibration.json` (DESIGN §3): format and typed errors naming file and field.
+//! `calibration.json` (docs/conformal.md, "`calibration.json`"): format and typed errors naming file and field.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: panics are failures
 
 use std::path::Path;

@@ -1,4 +1,4 @@
-//! Named regressions of DESIGN §8 owned by this crate.
+//! Named regressions (docs/contracts.md, "Named regressions") owned by this crate.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: panics are failures
 
 mod common;

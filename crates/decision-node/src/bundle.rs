@@ -1,4 +1,4 @@
-//! The parts of an exported bundle (DESIGN §3) the node uses: the head
+//! The parts of an exported bundle (docs/training.md, "Bundle") the node uses: the head
 //! (loaded and validated by `outcome-head`), `calibration.json` (read by
 //! `conformal`), and `manifest.json`, whose sha256 of `calibration.json` is
 //! checked here when the manifest lists it. The optional acquisition files

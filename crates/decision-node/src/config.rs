@@ -258,7 +258,7 @@ impl NodeConfig {
             return bad("node.threads", format!("{} is not in 1..=64", n.threads));
         }
         if n.flush_every == 0 || n.flush_every > 64 {
-            return bad("node.flush_every", format!("{} is not in 1..=64 (DESIGN §5)", n.flush_every));
+            return bad("node.flush_every", format!("{} is not in 1..=64 (docs/decision-node.md)", n.flush_every));
         }
         if n.flush_idle_ms == 0 {
             return bad("node.flush_idle_ms", "must be positive".into());

@@ -1,6 +1,6 @@
 //! The iceoryx2 side: services, the serving loop of `decision-node run`.
 //!
-//! Services (DESIGN §4): `ob/<prefix>/latent` (LatentMsg in),
+//! Services (docs/messages.md, "Services"): `ob/<prefix>/latent` (LatentMsg in),
 //! `ob/<prefix>/decision` (DecisionMsg out), `ob/<prefix>/feedback`
 //! (FeedbackMsg in), each with an event companion `<service>/event` whose
 //! notifier the publisher fires after every send. The node sleeps on a WaitSet

@@ -1,4 +1,4 @@
-//! The MCAP log of DESIGN §5: JSON messages, one JSON Schema per channel
+//! The MCAP log (docs/decision-node.md, "The log"): JSON messages, one JSON Schema per channel
 //! (`schemas/`, versioned in this crate), zstd chunks ended and flushed at
 //! least every `node.flush_every` (<= 64) messages and when the node is idle.
 //!

@@ -1,4 +1,4 @@
-//! The three iceoryx2 payloads of DESIGN §4, their verdicts and reject codes.
+//! The three iceoryx2 payloads of docs/messages.md, their verdicts and reject codes.
 //!
 //! Every type is `#[repr(C)]`, fixed size, little-endian, and carries a
 //! versioned iceoryx2 `type_name`; the Python ctypes twins in

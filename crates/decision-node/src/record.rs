@@ -1,4 +1,4 @@
-//! The JSON records of the MCAP log (DESIGN §5), one struct per channel.
+//! The JSON records of the MCAP log (docs/decision-node.md, "The log"), one struct per channel.
 //!
 //! Floats: an `f32` is written as the shortest decimal that reads back to the
 //! same `f32` (serde_json's `f32` formatting), an `f64` as the shortest decimal

@@ -1,4 +1,4 @@
-//! Bad input (DESIGN §4): every malformed LatentMsg and FeedbackMsg class gets
+//! Bad input (docs/messages.md, reject codes): every malformed LatentMsg and FeedbackMsg class gets
 //! verdict 3 and its reject code, is logged and counted, and the node keeps
 //! serving; a bad bundle or config is refused at start, naming file and field.
 #![allow(clippy::unwrap_used, clippy::expect_used)]

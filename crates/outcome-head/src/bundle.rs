@@ -27,7 +27,7 @@ pub const HEAD_JSON: &str = "head.json";
 pub const MANIFEST: &str = "manifest.json";
 /// Number of head outputs per (z, a) pair.
 pub const N_OUTPUTS: usize = 6;
-/// The head outputs, in storage order (DESIGN §3, paper Eq. headfactor).
+/// The head outputs, in storage order (docs/ARCHITECTURE.md, "The outcome head"; paper Eq. headfactor).
 pub const OUTPUT_NAMES: [&str; N_OUTPUTS] =
     ["success_logit", "margin_mean", "margin_log_std", "slip_zero_logit", "slip_log_mean", "slip_log_std"];
 
@@ -164,7 +164,7 @@ impl HeadSpec {
     }
 }
 
-/// The content of `manifest.json` (DESIGN §3).
+/// The content of `manifest.json` (docs/training.md, "Bundle").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
     /// sha256 (lower-case hex) of every file of the bundle, by file name.

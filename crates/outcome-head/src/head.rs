@@ -9,7 +9,7 @@
 //! gamma = 1 + W_g z + b_g,  beta = W_b z + b_b             FiLM, per latent sample
 //! h_0   = gamma * e + beta                                 per (z, a) pair
 //! h_i   = silu(T_i h_{i-1} + t_i)                          trunk
-//! out   = W_o h_L + b_o                                    6 outputs (DESIGN §3)
+//! out   = W_o h_L + b_o                                    6 outputs (docs/ARCHITECTURE.md)
 //! ```
 //!
 //! [`Head::forward`] evaluates the K x N_a cross product: FiLM parameters once
@@ -222,7 +222,7 @@ impl Head {
     /// k x d) and `n_a` candidate actions (row-major n_a x 7).
     ///
     /// `out` receives k x n_a x 6 values: row `kk * n_a + j` holds the six
-    /// outputs of DESIGN §3 for sample `kk` and action `j`.
+    /// outputs (docs/ARCHITECTURE.md, "The outcome head") for sample `kk` and action `j`.
     pub fn forward(
         &self,
         z: &[f32],

@@ -262,7 +262,7 @@ impl Head {
 mod tests {
     use super::*;
 
-    /// DESIGN §8 `variance_divisor_k`; paper "Decision Rule", Eq. svar: v is
+    /// Named regression `variance_divisor_k` (docs/contracts.md); paper "Decision Rule", Eq. svar: v is
     /// the maximum-likelihood variance with divisor K. Bessel's K/(K-1) would
     /// inflate it by 14% at K = 8 and change how often the node senses.
     #[test]

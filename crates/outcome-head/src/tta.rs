@@ -463,7 +463,7 @@ mod tests {
         q
     }
 
-    /// DESIGN §8 `tta_lambda_one_is_bayes`; paper Prop. tta (fixed point of
+    /// Named regression `tta_lambda_one_is_bayes` (docs/contracts.md); paper Prop. tta (fixed point of
     /// the variational update): the minimiser of E_q[-log p] + lambda KL(q||q0)
     /// is q0 p^(1/lambda). On a Gaussian prior N(0, 1) and likelihood
     /// N(y = 2; z, 0.25), lambda = 1 gives the Bayes posterior (precision
@@ -481,7 +481,7 @@ mod tests {
         assert!((bayes.mu[1] - 0.3).abs() < 1e-4 && (bayes.logvar[1] + 1.0).abs() < 1e-4);
     }
 
-    /// DESIGN §8 `tta_grad_through_samples`; paper "Test-time adaptation":
+    /// Named regression `tta_grad_through_samples` (docs/contracts.md); paper "Test-time adaptation":
     /// the gradient must flow through sampled z. Evaluating the likelihood at
     /// the mean (eps = 0) leaves d NLL / d logvar at zero, so at the prior
     /// (where the KL gradient is zero too) sigma cannot move; through samples

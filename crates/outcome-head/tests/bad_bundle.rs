@@ -1,5 +1,5 @@
 //! Every way a bundle can be wrong gives its own error variant, naming the
-//! file and the tensor or field (DESIGN §3).
+//! file and the tensor or field (docs/training.md, "Bundle").
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 

@@ -103,7 +103,7 @@ fn friction_to_zero_drives_epsilon_to_zero() {
     assert!(!l.success() && (l.slip_m - g.lift_height_m).abs() < 1e-3);
 }
 
-/// Regression `two_jaw_not_degenerate` (DESIGN.md section 8; paper section "A
+/// Regression `two_jaw_not_degenerate` (docs/contracts.md; paper section "A
 /// Two-Tier Physics Stack that Measures the Reconstruction Gap"): two hard
 /// point contacts cannot resist torsion about the grasp axis, so a two-jaw
 /// grasp modelled with one point per jaw has epsilon <= 0 for every grasp.
