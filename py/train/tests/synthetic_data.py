@@ -1,6 +1,6 @@
-"""A small multi-view fixture in the dataset format of DESIGN §6, for the training-loop tests.
+"""A small multi-view fixture in the dataset format of docs/dataset.md, for the training-loop tests.
 
-Not an oracle: the synthetic oracle of DESIGN §7 is ``obsim.synthetic`` and
+Not an oracle: the synthetic oracle (docs/sim.md) is ``obsim.synthetic`` and
 the synthetic-oracle training test (``test_train_synthetic.py``) runs on it.
 This fixture stays for the loop tests (resume, NaN stop, variants, torchrun,
 bad input) because it carries what the oracle does not: several views per

@@ -25,7 +25,7 @@ def _mlp_encoder(seed: int = 0) -> Encoder:
 
 
 def test_fusion_inside_encoder() -> None:
-    # DESIGN §8 fusion_inside_encoder: views are fused by a mean over per-view
+    # Named regression fusion_inside_encoder (docs/contracts.md): views are fused by a mean over per-view
     # features *inside* the encoder. Repeating a view adds no information, so the
     # spread must not shrink; precision-fusing two independent encodings of the
     # same view would halve the variance (logvar - ln 2): the double count.

@@ -79,7 +79,7 @@ def test_d_marg_matches_rust_and_logsumexp() -> None:
 
 
 def test_marginal_not_posterior() -> None:
-    # DESIGN §8 marginal_not_posterior; paper "The Marginal-Likelihood Estimator",
+    # Named regression marginal_not_posterior (docs/contracts.md); paper "The Marginal-Likelihood Estimator",
     # Prop. marginal: E[D_post] >= E[D_marg] by Jensen, strictly when the
     # per-sample likelihoods differ; training uses D_marg.
     gen = torch.Generator().manual_seed(0)
@@ -91,7 +91,7 @@ def test_marginal_not_posterior() -> None:
 
 
 def test_kl_closed_form() -> None:
-    # DESIGN §8 kl_closed_form; paper Eq. klclosed, against torch.distributions.
+    # Named regression kl_closed_form (docs/contracts.md); paper Eq. klclosed, against torch.distributions.
     gen = torch.Generator().manual_seed(1)
     mu = torch.randn(5, 16, generator=gen, dtype=torch.float64)
     logvar = torch.randn(5, 16, generator=gen, dtype=torch.float64)

@@ -93,7 +93,8 @@ def test_posterior_variant_is_never_below_marginal() -> None:
 
 
 def test_beta_multiplies_distortion() -> None:
-    # DESIGN §8 beta_multiplies_distortion; paper Eq. loss: L = sum_j beta_j D_j + w_R R.
+    # Named regression beta_multiplies_distortion (docs/contracts.md); paper Eq. loss:
+    # L = sum_j beta_j D_j + w_R R.
     # Raising beta_succ must raise the weight of D_succ (emphasise fit), not lower it
     # as the reversed convention sum_j D_j / beta_j + R would.
     x = _batch(2)

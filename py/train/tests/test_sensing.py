@@ -1,6 +1,6 @@
 """U(o), IG_true(b) and the Monte-Carlo protocol of viewpoint selection (docs/sensing.md).
 
-Named regressions of DESIGN §8: ``ig_not_clipped`` and ``independent_scoring``.
+Named regressions (docs/contracts.md): ``ig_not_clipped`` and ``independent_scoring``.
 Every draw is seeded: images and candidates from ``torch.Generator`` /
 ``numpy.random.default_rng`` with the seeds written below, latent samples from
 the Rust ChaCha20 streams of :mod:`obtrain.sensing`.
@@ -63,7 +63,7 @@ def test_ambiguity_is_the_mean_of_the_rust_mixture_variance() -> None:
 
 
 def test_ig_not_clipped() -> None:
-    """DESIGN §8 ``ig_not_clipped``; paper "Active viewpoint selection" (Eq. ig): negative gain
+    """Named regression ``ig_not_clipped``; paper "Active viewpoint selection" (Eq. ig): negative gain
     is meaningful and must not be clipped, fusing a poor view can worsen the predictive spread.
 
     The fixture encoder and head, one seeded scene (views from torch seed 0,
@@ -108,7 +108,7 @@ def small_head(tmp_path_factory: pytest.TempPathFactory) -> ob.Head:
 
 
 def test_independent_scoring(small_head: ob.Head) -> None:
-    """DESIGN §8 ``independent_scoring``; paper E6 ("Active Perception with Independent
+    """Named regression ``independent_scoring``; paper E6 ("Active Perception with Independent
     Scoring"): selecting b* and scoring it on the same Monte-Carlo draw inflates the gain
     (a winner's curse); scoring on an independent draw does not.
 

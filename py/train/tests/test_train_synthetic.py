@@ -1,4 +1,4 @@
-"""Synthetic-oracle training end to end on the oracle of DESIGN §7 (``obsim.synthetic``):
+"""Synthetic-oracle training end to end on the oracle of docs/sim.md (``obsim.synthetic``):
 fit, export, calibrate, score through the Rust head, and coverage through the
 conformal crate (issue 6 acceptance).
 

@@ -43,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     r = sub.add_parser("report", help="per-object rates, two-tier table, contact sheet")
     r.add_argument("dir")
-    s = sub.add_parser("synthetic", help="synthetic-oracle dataset (DESIGN section 7)")
+    s = sub.add_parser("synthetic", help="synthetic-oracle dataset (docs/sim.md, 'Synthetic oracle')")
     s.add_argument("--out", required=True)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--candidates", type=int, default=8)

@@ -18,7 +18,7 @@ from typing import Any
 import tomllib
 
 FOLD_NAMES = ("train", "val", "cal", "test")
-"""The dataset folds of DESIGN section 6, in order (train/validation/calibration/test)."""
+"""The dataset folds of docs/dataset.md, in order (train/validation/calibration/test)."""
 
 
 class ConfigError(ValueError):

@@ -375,7 +375,7 @@ def _check_out_dir(out: Path, corpus: str, cfg: SimConfig) -> None:
 
 
 def write_manifest(out: Path, corpus: str, cfg: SimConfig, specs: list[ObjectSpec]) -> Path:
-    """Writes ``manifest.json`` (DESIGN section 6) for a complete dataset."""
+    """Writes ``manifest.json`` (docs/dataset.md) for a complete dataset."""
     import mujoco
 
     from obsim import __version__

@@ -1,4 +1,4 @@
-"""ctypes twins of the decision node's iceoryx2 messages (DESIGN §4).
+"""ctypes twins of the decision node's iceoryx2 messages (docs/messages.md).
 
 Each class mirrors the field order of the Rust ``#[repr(C)]`` type in
 ``crates/decision-node/src/msg.rs`` and returns the same iceoryx2

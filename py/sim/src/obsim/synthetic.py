@@ -1,4 +1,4 @@
-"""The synthetic validation oracle (DESIGN section 7, paper "Synthetic Validation Oracle").
+"""The synthetic validation oracle (docs/sim.md, "Synthetic oracle"; paper "Synthetic Validation Oracle").
 
 A closed-form task kernel over a 6-D state ``x = (s, u)`` (``s, u`` in R^3)
 whose outcomes depend on ``x`` only through the 3-D feature

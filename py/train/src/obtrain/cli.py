@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_export_head)
 
     p = sub.add_parser("fit", help="train encoder + head (Algorithm 1)")
-    p.add_argument("--data", type=Path, required=True, help="dataset folder (DESIGN §6)")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder (docs/dataset.md)")
     p.add_argument("--config", type=Path, default=None, help="TOML config (configs/train/*.toml)")
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a key")

@@ -13,7 +13,7 @@ import tomllib
 
 _T = TypeVar("_T")
 
-#: Head outputs per (z, a) pair, in storage order (DESIGN §3, Eq. headfactor).
+#: Head outputs per (z, a) pair, in storage order (docs/ARCHITECTURE.md, "The outcome head"; Eq. headfactor).
 OUTPUT_NAMES: tuple[str, ...] = (
     "success_logit",
     "margin_mean",

@@ -1,4 +1,4 @@
-"""Reader of the dataset format of DESIGN §6 (Dex-Net-style npz shards).
+"""Reader of the dataset format of docs/dataset.md (Dex-Net-style npz shards).
 
 Layout: ``DIR/manifest.json`` and ``DIR/<fold>/shard-NNNNN.npz``; folds are
 ``train``, ``val``, ``cal`` and ``test``. Per shard of S scenes, V views and
@@ -47,7 +47,7 @@ LABEL_KEYS = ("state", "actions", "success", "slip", "margin", "executable", "we
 
 
 class DatasetError(ValueError):
-    """A dataset folder that does not follow DESIGN §6; the message names the file and key."""
+    """A dataset folder that does not follow docs/dataset.md; the message names the file and key."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +141,7 @@ class Dataset:
 
 def _require(z: np.lib.npyio.NpzFile, key: str, path: Path) -> npt.NDArray[np.generic]:
     if key not in z.files:
-        raise DatasetError(f"{path}: missing key {key!r} (DESIGN §6)")
+        raise DatasetError(f"{path}: missing key {key!r} (docs/dataset.md)")
     return np.asarray(z[key])
 
 
@@ -235,7 +235,7 @@ def load_dataset(root: Path, folds: tuple[str, ...] = FOLDS) -> Dataset:
     root = Path(root)
     mpath = root / "manifest.json"
     if not mpath.is_file():
-        raise DatasetError(f"{mpath}: missing dataset manifest (DESIGN §6)")
+        raise DatasetError(f"{mpath}: missing dataset manifest (docs/dataset.md)")
     raw = mpath.read_bytes()
     try:
         manifest = json.loads(raw)

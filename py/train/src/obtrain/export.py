@@ -1,4 +1,4 @@
-"""Bundle export: ``head.safetensors`` + ``head.json`` + ``manifest.json`` (DESIGN §3).
+"""Bundle export: ``head.safetensors`` + ``head.json`` + ``manifest.json`` (docs/training.md, "Bundle").
 
 The Rust crate ``outcome-head`` refuses a bundle whose hashes, schema version,
 tensor names, shapes or dtypes do not match what is written here.
@@ -166,7 +166,7 @@ def bundle_hash(out_dir: Path) -> str:
 
 
 def export_bundle(run: Path, out_dir: Path) -> Path:
-    """Writes head, encoder and manifest of a training run into ``out_dir`` (DESIGN §3).
+    """Writes head, encoder and manifest of a training run into ``out_dir`` (docs/training.md, "Bundle").
 
     ``calibration.json`` is added by ``obtrain calibrate``, which refreshes the manifest.
     """

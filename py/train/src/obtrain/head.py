@@ -73,7 +73,7 @@ class Film(nn.Module):
 
 
 class OutcomeHead(nn.Module):
-    """p_psi(y | z, a) with the six outputs of DESIGN §3.
+    """p_psi(y | z, a) with the six outputs of docs/ARCHITECTURE.md ("The outcome head").
 
     The action normalisation ``action_mean``/``action_std`` are buffers of the
     model, one value per action feature of the chart (set them with

@@ -10,13 +10,13 @@ Paper, "One Outcome Model for Sensing and Adaptation":
 - Eq. ig, in simulation: ``IG_true(b) = U(o_0) - U(o_0 ∪ o_b)`` with ``o_b``
   the stored ring view ``b`` (rendered from the true state) and ``o_0 ∪ o_b``
   re-encoded by the bundle's encoder, whose fusion (mean of per-view
-  features) is inside the encoder. Negative gains are kept (DESIGN §8
-  ``ig_not_clipped``).
+  features) is inside the encoder. Negative gains are kept (named regression
+  ``ig_not_clipped``, docs/contracts.md).
 
 Monte-Carlo draws: U of scene ``i`` uses the ChaCha20 stream ``2 i + draw`` of
 the given seed, ``draw = SELECTION_DRAW`` (0) to select a viewpoint and
-``SCORING_DRAW`` (1) to score it (DESIGN §8 ``independent_scoring``). Within one
-draw every view set of the scene shares the same stream (common random
+``SCORING_DRAW`` (1) to score it (named regression ``independent_scoring``).
+Within one draw every view set of the scene shares the same stream (common random
 numbers: the same standard normals eps_k scale each latent), so a view set that
 leaves the latent unchanged gains exactly 0.
 """
