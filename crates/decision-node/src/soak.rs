@@ -347,7 +347,10 @@ pub fn soak(opts: &SoakOptions) -> Result<Value> {
                 decision_seq: dm.seq,
                 scene_id: dm.scene_id,
                 stamp_ns: monotonic_ns(),
-                success: u8::from(st.rng.chance(0.5)),
+                // The world agrees with the node's score (success with probability s), so a
+                // calibrated node keeps acting and the feedback and ACI paths stay exercised
+                // for the whole soak; a coin flip drove alpha_t down until nothing acted.
+                success: u8::from(st.rng.chance(f64::from(dm.s))),
                 margin: 0.002 * (st.rng.next() % 10) as f32,
                 slip: 0.001 * (st.rng.next() % 5) as f32,
                 flags: if probe { FEEDBACK_FLAG_PROBE } else { 0 },
