@@ -101,6 +101,46 @@ def test_results_doc_keeps_the_discussion_beside_the_json(tmp_path: Path) -> Non
     assert "Fit scale: main train on the whole training fold; d16, k1 on the first 520 scenes" in text
 
 
+def _goal_results(res: Path, abstention: float, op: float, lower: float, response: float) -> None:
+    def v(x: float, ci: list[float] | None = None) -> dict[str, Any]:
+        return {"value": x, "ci95": ci, "n": 10}
+
+    level = {"abstention_rate": v(abstention), "pair_coverage": v(0.91), "singleton_precision": v(0.8)}
+    files = {
+        "E1": {
+            "methods": {
+                "ours": {"all": {"within_auc": v(0.8, [lower, 0.9]), "pooled_auc": v(0.82)}},
+                "ferrari_canny": {"all": {"within_auc": v(0.7, [0.6, 0.8]), "pooled_auc": v(0.6)}},
+            }
+        },
+        "E2": {"act_rate": 0.25, "methods": {"ours": {"operating_point": v(op), "always_act": v(0.6)}}},
+        "E3": {"levels": [{"alpha": 0.05, "all_pairs": {}}, {"alpha": 0.1, "all_pairs": level}]},
+        "E7": {"models": {"point_estimate": {"action_response": 0.01}}},
+        "E8": {
+            "rows": [
+                {"variant": "full", "action_response": response},
+                {"variant": "uniform-budget", "action_response": 0.02},
+            ]
+        },
+        "E9": {"rows": [{"coverage_aci": 0.9}, {"coverage_aci": 0.87}]},
+    }
+    res.mkdir(parents=True, exist_ok=True)
+    for name, data in files.items():
+        (res / f"{name}.json").write_text(json.dumps(data))
+
+
+def test_goal_checks_read_each_goal_from_the_json(tmp_path: Path) -> None:
+    from obtrain.experiments.report import goal_checks
+
+    _goal_results(tmp_path / "met", abstention=0.8, op=0.76, lower=0.71, response=0.05)
+    _goal_results(tmp_path / "not", abstention=0.95, op=0.74, lower=0.69, response=0.015)
+    met = goal_checks(tmp_path / "met")
+    assert [ok for _, ok, _ in met] == [True, True, True, True, True, True]
+    assert [ok for _, ok, _ in goal_checks(tmp_path / "not")] == [False, False, False, True, False, True]
+    assert "abstention 0.800" in met[0][2] and "0.885 over 2 objects" in met[5][2]
+    assert goal_checks(tmp_path / "absent") == []
+
+
 def test_every_variant_of_the_study_is_a_valid_fit_config() -> None:
     cfg = load_study_config(SMALL)
     plan = fit_plan(cfg)

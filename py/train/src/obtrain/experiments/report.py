@@ -593,6 +593,10 @@ def _verdict(ok: bool | None) -> str:
     return "n/a (not measured)" if ok is None else ("agrees" if ok else "does NOT agree")
 
 
+def _met(ok: bool | None) -> str:
+    return "n/a (not measured)" if ok is None else ("met" if ok else "NOT met")
+
+
 def headline_checks(res: Path) -> list[tuple[str, bool | None, str]]:
     """(claim, agrees?, our numbers) for the issue's headline claims."""
     out: list[tuple[str, bool | None, str]] = []
@@ -664,6 +668,90 @@ def headline_checks(res: Path) -> list[tuple[str, bool | None, str]]:
     return out
 
 
+def goal_checks(res: Path) -> list[tuple[str, bool | None, str]]:
+    """(goal, met?, our numbers) for the study's goals on one corpus (docs/study.md, "Goals"):
+    the filter at alpha 0.1, selection at the E2 act rate, ranking against the analytic score,
+    the action response of E7/E8 and the leave-one-object-out ACI coverage of E9. None: the
+    experiment or the number is missing."""
+    out: list[tuple[str, bool | None, str]] = []
+    e1, e2, e3 = _load(res, "E1"), _load(res, "E2"), _load(res, "E3")
+    e7, e8, e9 = _load(res, "E7"), _load(res, "E8"), _load(res, "E9")
+    if e3 is not None:
+        lv = next((r for r in e3.get("levels", []) if abs(float(r["alpha"]) - 0.1) < 1e-9), None)
+        if lv is not None:
+            ap = lv["all_pairs"]
+            ab, cov, prec = (
+                _val(ap["abstention_rate"]),
+                _val(ap["pair_coverage"]),
+                _val(ap["singleton_precision"]),
+            )
+            ok = None if ab is None or cov is None else bool(ab < 0.90 and abs(cov - 0.90) <= 0.02)
+            if ok is not None:
+                ok = ok and prec is not None and prec >= 0.75
+            out.append(
+                (
+                    "filter at alpha 0.1: abstention < 0.90, pairwise coverage within 0.02 of 0.90, "
+                    "singleton precision >= 0.75",
+                    ok,
+                    f"abstention {_f(ap['abstention_rate'])}, coverage {_f(ap['pair_coverage'])}, "
+                    f"precision {_f(ap['singleton_precision'])}",
+                )
+            )
+    if e2 is not None:
+        m = e2["methods"]["ours"]
+        op, always = _val(m["operating_point"]), _val(m["always_act"])
+        out.append(
+            (
+                f"selection: success at act rate {e2.get('act_rate')} >= always acting + 0.15",
+                None if op is None or always is None else bool(op >= always + 0.15),
+                f"{_f(m['operating_point'])} vs {_f(m['always_act'])}",
+            )
+        )
+    if e1 is not None:
+        ours, fc = e1["methods"]["ours"]["all"], e1["methods"]["ferrari_canny"]["all"]
+        ow, fw = ours["within_auc"], fc["within_auc"]
+        above = (
+            None if ow.get("ci95") is None or fw.get("value") is None else bool(ow["ci95"][0] > fw["value"])
+        )
+        out.append(
+            (
+                "ranking: our within-scene AUC's interval above the analytic score's value",
+                above,
+                f"ours {_f(ow)} vs analytic {_f(fw)}",
+            )
+        )
+        pooled = _val(ours["pooled_auc"])
+        out.append(
+            (
+                "ranking: pooled AUC >= 0.80",
+                None if pooled is None else pooled >= 0.80,
+                _f(ours["pooled_auc"]),
+            )
+        )
+    if e7 is not None and e8 is not None:
+        full = e8["rows"][0]["action_response"]
+        uni = next((r["action_response"] for r in e8["rows"] if r["variant"] == "uniform-budget"), None)
+        pe = e7["models"]["point_estimate"]["action_response"]
+        out.append(
+            (
+                "E7/E8: the full model's action response above the uniform budget's and the point estimate's",
+                None if None in (full, uni, pe) else bool(full > uni and full > pe),
+                f"full {_f(full, 4)}, uniform {_f(uni, 4)}, point estimate {_f(pe, 4)}",
+            )
+        )
+    if e9 is not None and e9.get("rows"):
+        covs = [float(r["coverage_aci"]) for r in e9["rows"] if r.get("coverage_aci") is not None]
+        mean = sum(covs) / len(covs) if covs else None
+        out.append(
+            (
+                "E9: leave-one-object-out ACI coverage >= 0.88 on average",
+                None if mean is None else mean >= 0.88,
+                f"{_f(mean)} over {len(covs)} objects",
+            )
+        )
+    return out
+
+
 def _fit_scale_lines(meta: dict[str, Any]) -> list[str]:
     """The fits that saw fewer training scenes than the main model (study.json ``fit_scale``)."""
     scale: dict[str, str] = meta.get("fit_scale") or {}
@@ -721,6 +809,10 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
         if checks:
             lines += ["### Headline claims", ""]
             lines += _table(["claim", "verdict", "ours"], [[c, _verdict(ok), s] for c, ok, s in checks])
+        goals = goal_checks(res)
+        if goals:
+            lines += ["### Goals of the study", ""]
+            lines += _table(["goal", "met", "ours"], [[g, _met(ok), s] for g, ok, s in goals])
         for exp, fn in (
             ("E1", _e1),
             ("E2", _e2),
