@@ -1,8 +1,8 @@
 """``[train] importance_weights``: "rho" (Algorithm 1: each executable pair weighted by
 d rho / d nu, self-normalised in the batch) or "none" (every executable pair weighs the
-same: the nu-risk). docs/results.md reports the diagnostic this switch exists for: with
-this project's rho the rho-weighted success rate of the study's test pairs is about 1e-4,
-and a head trained on the rho-risk shrinks every score towards it."""
+same: the nu-risk). docs/training.md says why the switch exists: with the project's first
+rho, uniform on a scene-independent box, the rho-weighted success rate of the study's test
+pairs was about 1e-4, and a head trained on the rho-risk shrank every score towards it."""
 
 from __future__ import annotations
 
