@@ -7,7 +7,7 @@
 #                summary and plots under runs/demo/ (about 15 minutes on 2 cores)
 #   make study-small  the study (issue 9) at CI scale, configs/study/small.toml, into
 #                runs/study-small/ (results/*.json, PNGs, results.md), then its output tests
-#   make study   configs/study/study.toml (both corpora, about 2 hours on 2 cores) -> docs/results.md
+#   make study   configs/study/study.toml (both corpora, 74 min measured on 2 cores) -> docs/results.md
 #   make paper   configs/study/paper.toml (the paper's scale; a GPU or a long run) -> docs/results.md
 #
 # Nothing is installed by hand: `make` creates .venv (torch included, about
