@@ -708,11 +708,11 @@ def run_closed_loop(
     if node is not None:
         delivery["node_undelivered"] = node_undelivered(node_stderr)
     result["summary"]["delivery"] = delivery
-    result = _json_safe(result)
+    safe: dict[str, Any] = _json_safe(result)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=1) + "\n")
-    return result
+        out.write_text(json.dumps(safe, indent=1) + "\n")
+    return safe
 
 
 __all__ = [

@@ -152,10 +152,10 @@ def score_command(
         result["conformal"] = coverage_metrics(cal, scored["s"], fold, seed + 1)
     if scores_out is not None:
         np.savez(scores_out, s=scored["s"], v=scored["v"], mu=scored["mu"], logvar=scored["logvar"])
-    result = json_clean(result)
+    cleaned: dict[str, Any] = json_clean(result)
     if out is not None:
-        out.write_text(json.dumps(result, indent=2, default=float) + "\n")
-    return result
+        out.write_text(json.dumps(cleaned, indent=2, default=float) + "\n")
+    return cleaned
 
 
 def baseline_scores(kind: str, train: Fold, fold: Fold, seed: int) -> npt.NDArray[np.float64]:
