@@ -589,12 +589,15 @@ def _e9(d: dict[str, Any]) -> list[str]:
     )
 
 
-def _verdict(ok: bool | None) -> str:
-    return "n/a (not measured)" if ok is None else ("agrees" if ok else "does NOT agree")
+def _verdict(ok: bool | None, yes: str = "agrees", no: str = "does NOT agree") -> str:
+    return "n/a (not measured)" if ok is None else (yes if ok else no)
 
 
-def _met(ok: bool | None) -> str:
-    return "n/a (not measured)" if ok is None else ("met" if ok else "NOT met")
+def _action_responses(e7: dict[str, Any], e8: dict[str, Any]) -> tuple[Any, Any, Any]:
+    """(full model, uniform budget, point estimate) action responses from E8's rows and E7."""
+    full = e8["rows"][0]["action_response"]
+    uni = next((r["action_response"] for r in e8["rows"] if r["variant"] == "uniform-budget"), None)
+    return full, uni, e7["models"]["point_estimate"]["action_response"]
 
 
 def headline_checks(res: Path) -> list[tuple[str, bool | None, str]]:
@@ -650,9 +653,7 @@ def headline_checks(res: Path) -> list[tuple[str, bool | None, str]]:
             )
         )
     if e7 is not None and e8 is not None:
-        full = e8["rows"][0]["action_response"]
-        uni = next((r["action_response"] for r in e8["rows"] if r["variant"] == "uniform-budget"), None)
-        pe = e7["models"]["point_estimate"]["action_response"]
+        full, uni, pe = _action_responses(e7, e8)
         ok = (
             None
             if uni is None or full is None or pe is None
@@ -685,9 +686,11 @@ def goal_checks(res: Path) -> list[tuple[str, bool | None, str]]:
                 _val(ap["pair_coverage"]),
                 _val(ap["singleton_precision"]),
             )
-            ok = None if ab is None or cov is None else bool(ab < 0.90 and abs(cov - 0.90) <= 0.02)
-            if ok is not None:
-                ok = ok and prec is not None and prec >= 0.75
+            ok = (
+                None
+                if ab is None or cov is None
+                else bool(ab < 0.90 and abs(cov - 0.90) <= 0.02 and prec is not None and prec >= 0.75)
+            )
             out.append(
                 (
                     "filter at alpha 0.1: abstention < 0.90, pairwise coverage within 0.02 of 0.90, "
@@ -729,9 +732,7 @@ def goal_checks(res: Path) -> list[tuple[str, bool | None, str]]:
             )
         )
     if e7 is not None and e8 is not None:
-        full = e8["rows"][0]["action_response"]
-        uni = next((r["action_response"] for r in e8["rows"] if r["variant"] == "uniform-budget"), None)
-        pe = e7["models"]["point_estimate"]["action_response"]
+        full, uni, pe = _action_responses(e7, e8)
         out.append(
             (
                 "E7/E8: the full model's action response above the uniform budget's and the point estimate's",
@@ -812,7 +813,9 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
         goals = goal_checks(res)
         if goals:
             lines += ["### Goals of the study", ""]
-            lines += _table(["goal", "met", "ours"], [[g, _met(ok), s] for g, ok, s in goals])
+            lines += _table(
+                ["goal", "met", "ours"], [[g, _verdict(ok, "met", "NOT met"), s] for g, ok, s in goals]
+            )
         for exp, fn in (
             ("E1", _e1),
             ("E2", _e2),

@@ -286,6 +286,7 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
     syn = prepare_synthetic(cfg, out)
     timings["synthetic"] = time.time() - t0
     experiments = parse_experiments(",".join(only or cfg.experiments))
+    plan = fit_plan(cfg)
     all_results: dict[str, Any] = {}
     for spec in cfg.corpora:
         t1 = time.time()
@@ -295,7 +296,7 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
         runs = out / spec.name / "runs"
         argvs = {
             name: _fit_argv(data, cfg.train_config, runs / name, overrides, cfg.threads)
-            for name, overrides in fit_plan(cfg).items()
+            for name, overrides in plan.items()
         }
         jobs = {name: argv for name, argv in argvs.items() if not _done(runs / name, argv)}
         fits_run[spec.name], fits_reused[spec.name] = len(jobs), len(argvs) - len(jobs)
@@ -325,7 +326,7 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
         "timings_s": timings,
         "fits_run": fits_run,
         "fits_reused": fits_reused,
-        "fit_scale": {name: fit_scale(cfg, name) for name in fit_plan(cfg)},
+        "fit_scale": {name: fit_scale(cfg, name) for name in plan},
         "corpora": [spec.name for spec in cfg.corpora],
         "experiments": experiments,
     }
