@@ -60,11 +60,23 @@ def test_unknown_fold(tmp_path: Path) -> None:
         ("com_fraction = 0.45", "com_fraction = 1.5", "scene.com_fraction"),
         ("clearance_max_m = 0.03", "clearance_max_m = 0.001", "proposal.clearance_max_m"),
         ("success_height_m = 0.05", "success_height_m = 0.5", "rollout.success_height_m"),
+        ("metal = 0.2", "metal = 0.0", "scene.material_friction.metal"),
+        ("metal = 0.2", 'metal = "low"', "scene.material_friction.metal"),
     ],
 )
 def test_invalid_values(tmp_path: Path, old: str, new: str, key: str) -> None:
     p = _write(tmp_path, old, new)
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load_config(p)
+
+
+def test_material_friction_table_is_exact(tmp_path: Path) -> None:
+    """Every contact material needs a friction median, and a misspelt one is refused by name."""
+    p = _write(tmp_path, "metal = 0.2", "metals = 0.2")
+    with pytest.raises(ConfigError, match=r"unknown key 'scene\.material_friction\.metals'"):
+        load_config(p)
+    p = _write(tmp_path, ", metal = 0.2", "")
+    with pytest.raises(ConfigError, match=r"missing key 'scene\.material_friction\.metal'"):
         load_config(p)
 
 

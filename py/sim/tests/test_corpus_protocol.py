@@ -247,10 +247,14 @@ def test_old_corpus_version_refused(tmp_path: Path) -> None:
     from obtrain.data import DatasetError as TrainDatasetError
     from obtrain.data import load_dataset
 
-    assert CORPUS_VERSION == 2
-    for manifest in ({"simulator": {"mujoco": "4.0.1"}, "folds": {}}, {"simulator": {}, "corpus_version": 1}):
+    assert CORPUS_VERSION == 3
+    for manifest, old in (
+        ({"simulator": {"mujoco": "4.0.1"}, "folds": {}}, 1),
+        ({"simulator": {}, "corpus_version": 1}, 1),
+        ({"simulator": {}, "corpus_version": 2}, 2),
+    ):
         (tmp_path / "manifest.json").write_text(json.dumps(manifest))
-        with pytest.raises(DatasetError, match="corpus_version 1"):
+        with pytest.raises(DatasetError, match=f"corpus_version {old}"):
             load_manifest(tmp_path)
-        with pytest.raises(TrainDatasetError, match="corpus_version 1"):
+        with pytest.raises(TrainDatasetError, match=f"corpus_version {old}"):
             load_dataset(tmp_path)

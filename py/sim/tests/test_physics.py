@@ -100,3 +100,23 @@ def test_low_friction_and_high_mass_lower_success(box_scene: tuple[SceneModel, G
     _, p = fisher_exact([[easy, n - easy], [hard, n - hard]], alternative="greater")
     assert easy - hard >= 8, (easy, hard)
     assert p < 0.05, (easy, hard, p)
+
+
+def test_friction_median_follows_the_material(tiny_config: SimConfig) -> None:
+    """The friction prior is centred on the object's contact material (docs/sim.md, "Hidden physics";
+    a deliberate deviation from the paper's single median, "Corpus, Architecture, and Training"):
+    over 2,000 draws the median of mu_f lies within 3 % of the configured material median, and the
+    spread stays the paper's log-sd."""
+    from obsim.objects import MATERIALS
+    from obsim.physics import sample_physics
+
+    corpus = procedural_corpus()
+    assert {s.material for s in corpus} == set(MATERIALS)
+    table = tiny_config.scene.material_friction
+    assert len(set(table.values())) > 1  # the demo/test configs use distinct medians
+    for material in MATERIALS:
+        spec = next(s for s in corpus if s.material == material)
+        rng = np.random.default_rng(7)
+        mu = np.array([sample_physics(tiny_config, spec, rng).friction for _ in range(2000)])
+        assert abs(float(np.median(mu)) / table[material] - 1.0) < 0.03, material
+        assert abs(float(np.log(mu).std()) - tiny_config.scene.log_friction_std) < 0.02, material

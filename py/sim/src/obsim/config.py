@@ -17,6 +17,8 @@ from typing import Any
 
 import tomllib
 
+from obsim.objects import MATERIALS
+
 FOLD_NAMES = ("train", "val", "cal", "test")
 """The dataset folds of docs/dataset.md, in order (train/validation/calibration/test)."""
 
@@ -50,7 +52,8 @@ class SceneConfig:
     drop_tilt_max_rad: float
     settle_max_steps: int
     settle_speed_tol: float
-    log_friction_mean: float
+    material_friction: dict[str, float]
+    """Median friction ``mu_f`` per contact material (:data:`obsim.objects.MATERIALS`)."""
     log_friction_std: float
     log_mass_mean: float
     log_mass_std: float
@@ -185,6 +188,19 @@ def _check_number(path: str, key: str, value: Any, kind: type) -> Any:
     raise ConfigError(f"{path}: key '{key}' has an unsupported type")
 
 
+def _read_float_table(path: str, name: str, table: Any, keys: tuple[str, ...]) -> dict[str, float]:
+    """A table with exactly the keys ``keys``, each a finite number."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: '{name}' must be a table")
+    for key in table:
+        if key not in keys:
+            raise ConfigError(f"{path}: unknown key '{name}.{key}' (known: {', '.join(keys)})")
+    for key in keys:
+        if key not in table:
+            raise ConfigError(f"{path}: missing key '{name}.{key}'")
+    return {key: _check_number(path, f"{name}.{key}", table[key], float) for key in keys}
+
+
 def _read_section(path: str, name: str, table: Any, cls: type[Any]) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: '{name}' must be a table")
@@ -197,7 +213,9 @@ def _read_section(path: str, name: str, table: Any, cls: type[Any]) -> Any:
         if key not in table:
             raise ConfigError(f"{path}: missing key '{name}.{key}'")
         kind = {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type))
-        if kind is None:
+        if str(f.type) == "dict[str, float]":
+            values[key] = _read_float_table(path, f"{name}.{key}", table[key], MATERIALS)
+        elif kind is None:
             values[key] = table[key]
         else:
             values[key] = _check_number(path, f"{name}.{key}", table[key], kind)
@@ -218,6 +236,8 @@ def _validate(path: str, cfg: SimConfig) -> None:
     s = cfg.scene
     for key in ("drop_height_m", "settle_speed_tol", "log_friction_std", "log_mass_std"):
         need(getattr(s, key) > 0, f"scene.{key}", "must be > 0")
+    for material, mu in s.material_friction.items():
+        need(mu > 0, f"scene.material_friction.{material}", "must be > 0")
     need(s.settle_max_steps >= 1, "scene.settle_max_steps", "must be >= 1")
     need(0 <= s.com_fraction <= 1, "scene.com_fraction", "must be in [0, 1]")
     for key in ("com_inset_m", "torsional_length_m", "rolling_length_m"):

@@ -45,10 +45,12 @@ from obsim.scene import SceneModel, camera_intrinsics, camera_poses
 
 SCHEMA_VERSION = 1
 """Version of the shard file layout and manifest structure (docs/dataset.md)."""
-CORPUS_VERSION = 2
+CORPUS_VERSION = 3
 """Version of what the shards mean (docs/dataset.md): 2 = the centre of mass acts (``mj_setConst``),
 rho and nu on the admissible set with per-scene weights, success without the pad-contact rule,
-``unstable`` / ``jaws_on_object`` / ``settle_redraws`` stored. Readers refuse other versions."""
+``unstable`` / ``jaws_on_object`` / ``settle_redraws`` stored; 3 = the friction median is the
+object's contact material's (``scene.material_friction``, ``material`` in the manifest's objects).
+Readers refuse other versions."""
 
 SCENE_KEYS = (
     "rgb",
@@ -402,7 +404,13 @@ def write_manifest(out: Path, corpus: str, cfg: SimConfig, specs: list[ObjectSpe
         },
         "simulator": {"mujoco": mujoco.__version__, "numpy": np.__version__, "obsim": __version__},
         "objects": [
-            {"id": i, "name": s.name, "single_box": s.single_box, "collision_geoms": len(s.collision)}
+            {
+                "id": i,
+                "name": s.name,
+                "single_box": s.single_box,
+                "material": s.material,
+                "collision_geoms": len(s.collision),
+            }
             for i, s in enumerate(specs)
         ],
         "views": cfg.camera.count,

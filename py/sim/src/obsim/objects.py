@@ -45,6 +45,13 @@ chocolate pudding, popcorn, BBQ sauce; curved = alphabet soup, ketchup,
 macaroni and cheese, milk, orange juice, salad dressing, tomato sauce. (The
 hull does not decide it: BBQ sauce's hull is 3 boxes, macaroni and cheese's is
 one.) An object outside the 13 counts as a single box when its hull is one box.
+
+Material (:data:`MATERIALS`, :data:`LIBERO_MATERIAL`): the surface the gripper
+touches, which sets the median of the object's friction prior
+(``scene.material_friction`` of the generator config, :mod:`obsim.physics`):
+``cardboard`` (dry-goods boxes), ``carton`` (coated drink cartons),
+``plastic`` (bottles), ``metal`` (cans). Procedural objects name theirs in
+code; an object outside the 13 LIBERO-HOPE objects is ``cardboard``.
 """
 
 from __future__ import annotations
@@ -75,6 +82,18 @@ LIBERO_CURVED = frozenset(
     }
 )  # fmt: skip
 """The paper's curved LIBERO objects."""
+
+MATERIALS = ("cardboard", "carton", "plastic", "metal")
+"""The contact materials of the corpora (module docstring)."""
+
+LIBERO_MATERIAL = {
+    "alphabet_soup": "metal", "tomato_sauce": "metal",
+    "bbq_sauce": "plastic", "ketchup": "plastic", "salad_dressing": "plastic",
+    "milk": "carton", "orange_juice": "carton",
+    "butter": "cardboard", "chocolate_pudding": "cardboard", "cookies": "cardboard",
+    "cream_cheese": "cardboard", "macaroni_and_cheese": "cardboard", "popcorn": "cardboard",
+}  # fmt: skip
+"""The contact material of each LIBERO-HOPE object (what its package is made of)."""
 
 _HALF_PI = float(np.pi / 2)
 
@@ -131,6 +150,8 @@ class ObjectSpec:
     single_box: bool
     collision: list[CollisionGeom]
     texture_png: bytes
+    material: str
+    """Contact material, one of :data:`MATERIALS` (the median of its friction prior)."""
     visual_vertices: FloatArray | None = None
     visual_faces: npt.NDArray[np.int64] | None = None
     visual_texcoords: FloatArray | None = None
@@ -399,6 +420,16 @@ def _gable_prism(hx: float, hy: float, z0: float, height: float) -> FloatArray:
     )
 
 
+_PROCEDURAL_MATERIAL = {
+    "tea_box": "cardboard", "butter_box": "cardboard", "cracker_box": "cardboard",
+    "pudding_box": "cardboard", "soap_box": "cardboard", "juice_box": "carton",
+    "soup_can": "metal", "soda_can": "metal", "tuna_can": "metal",
+    "water_bottle": "plastic", "ketchup_bottle": "plastic",
+    "milk_carton": "carton", "juice_carton": "carton",
+}  # fmt: skip
+"""The contact material of each procedural object."""
+
+
 def _procedural_geoms() -> list[tuple[str, bool, list[CollisionGeom]]]:
     boxes = [
         ("tea_box", (0.035, 0.022, 0.045)),
@@ -462,6 +493,7 @@ def procedural_corpus() -> list[ObjectSpec]:
                 single_box=single,
                 collision=geoms,
                 texture_png=encode_png(procedural_texture(index)),
+                material=_PROCEDURAL_MATERIAL[name],
                 visual_vertices=v,
                 visual_faces=f,
                 visual_texcoords=uv,
@@ -595,6 +627,7 @@ def load_libero_object(xml_path: Path) -> ObjectSpec:
         single_box=single_box,
         collision=collision,
         texture_png=png,
+        material=LIBERO_MATERIAL.get(name, "cardboard"),
         visual_msh=msh,
         visual_scale=(scale[0], scale[1], scale[2]),
         visual_pos=visual_pos,

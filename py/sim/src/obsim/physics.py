@@ -3,6 +3,10 @@
 Paper, "Corpus, Architecture, and Training": friction ``log mu_f ~ N(log 0.8,
 0.3^2)``, mass ``log m ~ N(log 0.25, 0.5^2)`` and a centre of mass displaced
 *inside the hull*, "so scenes that render identically grasp differently".
+Deliberate deviation (docs/sim.md, "Hidden physics"): the friction median is
+that of the object's contact material, ``log mu_f ~ N(log
+material_friction[material], log_friction_std^2)``; with every material at 0.8
+(configs/sim/paper.toml) it is the paper's prior.
 
 :func:`sample_physics` draws them (in this order, from the scene's generator):
 ``log mu_f``, ``log m``, then the centre of mass by rejection from the box
@@ -103,7 +107,8 @@ def sample_com_offset(spec: ObjectSpec, scene: SceneConfig, rng: np.random.Gener
 def sample_physics(cfg: SimConfig, spec: ObjectSpec, rng: np.random.Generator) -> Physics:
     """Draws friction, mass and centre of mass from the scene prior (module docstring)."""
     scene = cfg.scene
-    friction = math.exp(scene.log_friction_mean + scene.log_friction_std * rng.standard_normal())
+    median = scene.material_friction[spec.material]
+    friction = math.exp(math.log(median) + scene.log_friction_std * rng.standard_normal())
     mass = math.exp(scene.log_mass_mean + scene.log_mass_std * rng.standard_normal())
     off = sample_com_offset(spec, scene, rng)
     return Physics(friction, mass, (float(off[0]), float(off[1]), float(off[2])))

@@ -40,7 +40,7 @@ import numpy.typing as npt
 import torch
 
 FOLDS = ("train", "val", "cal", "test")
-CORPUS_VERSION = 2
+CORPUS_VERSION = 3
 """The MuJoCo corpus version this reader accepts (obsim.generate.CORPUS_VERSION; synthetic sets have none)."""
 
 LABEL_KEYS = ("state", "actions", "success", "slip", "margin", "executable", "weight")
