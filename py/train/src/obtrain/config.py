@@ -98,6 +98,8 @@ def config_hash(config: object) -> str:
 # ---------------------------------------------------------------------------
 
 ENCODER_KINDS = ("resnet18", "small_cnn", "mlp", "state_mlp")
+FUSIONS = ("mean", "set")
+"""View-set fusions of the encoder (:class:`ModelConfig` ``fusion``)."""
 ESTIMATORS = ("marg", "post")
 #: ``[train] autocast``: "auto" (bf16 where the device computes bf16 natively, fp32 elsewhere:
 #: obtrain.fit.resolve_speed), "bf16" (always), "none" (fp32).
@@ -131,6 +133,10 @@ class ModelConfig:
     ``action_features``: the head's action chart, ``rot6d`` (default: the
     rotation as two columns of its matrix, continuous at angle pi) or
     ``axis_angle`` (the raw 7-D action, the layout of older runs).
+    ``fusion``: how a view set becomes one Gaussian (:mod:`obtrain.encoder`):
+    ``mean`` (the paper's mean over per-view features) or ``set`` (distinct
+    views only, their mean and spread, and a learned shrink of the variance with
+    the number of distinct views).
     """
 
     encoder: str = "resnet18"
@@ -140,6 +146,7 @@ class ModelConfig:
     head_hidden: int = 256
     views: int = 0
     action_features: str = "rot6d"
+    fusion: str = "mean"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mlp_hidden", tuple(int(w) for w in self.mlp_hidden))
@@ -152,6 +159,8 @@ class ModelConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.views < 0:
             raise ValueError(f"views must be >= 0, got {self.views}")
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
         if self.action_features not in ACTION_FEATURES:
             raise ValueError(
                 f"action_features must be one of {tuple(ACTION_FEATURES)}, got {self.action_features!r}"

@@ -1,12 +1,26 @@
 """Encoders q_theta(z | o) = N(mu(o), diag exp(logvar(o))) over a set of views.
 
-Every encoder maps each view to a feature vector, fuses the view set by a
-permutation-invariant **mean over per-view features**, and only then applies
-the linear layer to (mu, logvar) in R^{2d} (paper, "Corpus, Architecture, and
-Training"). Fusion happens inside the encoder on purpose: encoding views
-independently and precision-fusing the Gaussians treats the views as
-independent evidence and shrinks the spread even when a view is repeated
-(named regression ``fusion_inside_encoder``).
+Every encoder maps each view to a feature vector, fuses the view set
+permutation-invariantly, and only then applies the linear layer to (mu,
+logvar) in R^{2d} (paper, "Corpus, Architecture, and Training"). Fusion
+happens inside the encoder on purpose: encoding views independently and
+precision-fusing the Gaussians treats the views as independent evidence and
+shrinks the spread even when a view is repeated (named regression
+``fusion_inside_encoder``). Two fusions (``[model] fusion``):
+
+- ``mean`` (the paper's): the mean over per-view features ``f_v``, then
+  ``(mu, logvar) = A mean_v f_v + a``. The spread cannot see how many distinct
+  views the set holds, so a second view moves mu and barely sigma.
+- ``set``: a view set is a set of distinct views. Views whose input equals an
+  earlier view of the same set (bit for bit) are dropped, so a view fused with
+  itself, or the same camera twice, is the view alone. Of the ``n`` distinct
+  views the encoder takes the mean ``m`` and the spread ``s = sqrt(var + eps) -
+  sqrt(eps)`` (``eps`` = :data:`SPREAD_EPS`; exactly 0 for one view) of the
+  features; ``(mu, lv) = A [m, s] + a`` and ``logvar = lv - softplus(g) log n``
+  with one learned scalar ``g`` (:data:`VIEW_GAIN_INIT`). Each distinct view
+  can shrink the spread, by an amount learned from the data (``softplus(g) =
+  0`` is the mean fusion's "no shrink"), and disagreeing views can widen it
+  through ``s``. Nothing rewards re-fusing the current view: it is a no-op.
 
 Kinds:
 
@@ -26,6 +40,7 @@ buffers (set from the training fold, exported to ``encoder.json``).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +55,12 @@ ENCODER_SCHEMA_VERSION = 1
 LOGVAR_MIN, LOGVAR_MAX = -12.0, 6.0
 #: logvar handed to the Rust mixture for a point-estimate encoder: sigma = exp(-20) ~ 2e-9, so z = mu in f32.
 POINT_LOGVAR = -40.0
+#: ``set`` fusion: the spread of the distinct views' features, ``sqrt(var + SPREAD_EPS) - sqrt(SPREAD_EPS)``.
+SPREAD_EPS = 1e-6
+#: ``set`` fusion: initial ``g`` of the variance shrink ``softplus(g) log n`` (softplus(g) = 0.25).
+VIEW_GAIN_INIT = -1.2587
+#: encoder.json ``fusion`` of each ``[model] fusion``.
+FUSION_NAMES = {"mean": "mean-of-view-features", "set": "set-of-distinct-views"}
 
 
 class InitWeightsError(ValueError):
@@ -178,7 +199,11 @@ class Encoder(nn.Module):
             self.backbone = _mlp(n_norm, config.mlp_hidden, config.features)
         self.register_buffer("in_mean", torch.zeros(n_norm))
         self.register_buffer("in_std", torch.ones(n_norm))
-        self.to_gaussian = nn.Linear(config.features, 2 * config.latent_dim)
+        self.set_fusion = config.fusion == "set"
+        n_fused = 2 * config.features if self.set_fusion else config.features
+        self.to_gaussian = nn.Linear(n_fused, 2 * config.latent_dim)
+        if self.set_fusion:
+            self.view_gain = nn.Parameter(torch.tensor(VIEW_GAIN_INIT))
         #: True for the point-estimate variants (z = mu): scoring then uses logvar = POINT_LOGVAR.
         self.point_estimate = False
 
@@ -201,6 +226,37 @@ class Encoder(nn.Module):
         out: torch.Tensor = self.backbone(x)
         return out
 
+    def _fuse(self, obs: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The fused features (B, F) and the number of distinct fused views (B,)."""
+        if not self.set_fusion:
+            fused = self.fused_features(obs, mask)
+            return fused, fused.new_ones(fused.shape[0])
+        keep = distinct_views(obs, mask)
+        feats = self.view_features(obs, keep)
+        w = keep.to(feats.dtype)[:, :, None]
+        n = w.sum(dim=1)
+        mean = (feats * w).sum(dim=1) / n
+        var = (((feats - mean[:, None]) ** 2) * w).sum(dim=1) / n
+        spread = torch.sqrt(var + SPREAD_EPS) - math.sqrt(SPREAD_EPS)
+        return torch.cat([mean, spread], dim=-1), n[:, 0]
+
+    def view_features(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Per-view features (B, V, features) of the views with ``mask`` (others are zero and never
+        pass the backbone)."""
+        self._check_views(obs)
+        b, v = obs.shape[:2]
+        flat = obs.reshape(b * v, *self.input_shape)
+        keep = mask.reshape(-1).to(obs.device)
+        f_sel = self.per_view(flat[keep])
+        f = f_sel.new_zeros(b * v, f_sel.shape[-1]).index_copy(0, torch.nonzero(keep).reshape(-1), f_sel)
+        return f.reshape(b, v, -1)
+
+    def _check_views(self, obs: torch.Tensor) -> None:
+        if tuple(obs.shape[2:]) != self.input_shape:
+            raise ValueError(
+                f"observation views have shape {tuple(obs.shape[2:])}, the encoder expects {self.input_shape}"
+            )
+
     def fused_features(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Mean over per-view features: (B, V, *input_shape) -> (B, features).
 
@@ -211,31 +267,45 @@ class Encoder(nn.Module):
         at all (also not on batch statistics). Without a mask all V views are
         fused (the plain mean).
         """
-        if tuple(obs.shape[2:]) != self.input_shape:
-            raise ValueError(
-                f"observation views have shape {tuple(obs.shape[2:])}, the encoder expects {self.input_shape}"
-            )
+        self._check_views(obs)
         b, v = obs.shape[:2]
-        flat = obs.reshape(b * v, *self.input_shape)
         if mask is None:
+            flat = obs.reshape(b * v, *self.input_shape)
             return self.per_view(flat).reshape(b, v, -1).mean(dim=1)
-        if tuple(mask.shape) != (b, v) or mask.dtype != torch.bool:
-            raise ValueError(f"view mask must be bool ({b}, {v}), got {mask.dtype} {tuple(mask.shape)}")
-        counts = mask.sum(dim=1)
-        if bool((counts == 0).any()):
-            raise ValueError("every view set must hold at least one view (a mask row is all False)")
-        keep = mask.reshape(-1).to(obs.device)
-        f_sel = self.per_view(flat[keep])
-        f = f_sel.new_zeros(b * v, f_sel.shape[-1]).index_copy(0, torch.nonzero(keep).reshape(-1), f_sel)
-        return f.reshape(b, v, -1).sum(dim=1) / counts.to(f.device, f.dtype)[:, None]
+        _check_mask(mask, b, v)
+        f = self.view_features(obs, mask)
+        return f.sum(dim=1) / mask.sum(dim=1).to(f.device, f.dtype)[:, None]
 
     def forward(
         self, obs: torch.Tensor, mask: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(mu, logvar), each (B, d), of q(z | a view set); ``mask`` as in :meth:`fused_features`."""
-        out = self.to_gaussian(self.fused_features(obs, mask))
-        mu, logvar = out.chunk(2, dim=-1)
+        fused, n = self._fuse(obs, mask)
+        mu, logvar = self.to_gaussian(fused).chunk(2, dim=-1)
+        if self.set_fusion:
+            logvar = logvar - nn.functional.softplus(self.view_gain) * torch.log(n)[:, None]
         return mu, torch.clamp(logvar, LOGVAR_MIN, LOGVAR_MAX)
+
+
+def _check_mask(mask: torch.Tensor, b: int, v: int) -> None:
+    if tuple(mask.shape) != (b, v) or mask.dtype != torch.bool:
+        raise ValueError(f"view mask must be bool ({b}, {v}), got {mask.dtype} {tuple(mask.shape)}")
+    if bool((mask.sum(dim=1) == 0).any()):
+        raise ValueError("every view set must hold at least one view (a mask row is all False)")
+
+
+def distinct_views(obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, V) bool: the views of ``mask`` (all when None) whose input differs from every earlier
+    selected view of the same set, bit for bit (the ``set`` fusion's view set)."""
+    b, v = obs.shape[:2]
+    if mask is None:
+        mask = torch.ones(b, v, dtype=torch.bool, device=obs.device)
+    _check_mask(mask, b, v)
+    flat = obs.reshape(b, v, -1)
+    same = (flat[:, :, None, :] == flat[:, None, :, :]).all(dim=-1)  # (B, V, V)
+    earlier = torch.ones(v, v, dtype=torch.bool, device=obs.device).tril(-1)
+    dup = (same & earlier & mask[:, None, :]).any(dim=-1)
+    return mask & ~dup
 
 
 def view_set_mask(view_ids: list[list[int]]) -> torch.Tensor:
@@ -254,6 +324,15 @@ def view_set_mask(view_ids: list[list[int]]) -> torch.Tensor:
         raise ValueError(f"view sets must be non-empty lists of one length, got {view_ids}")
     rows = [[ids.index(c) == j for j, c in enumerate(ids)] for ids in view_ids]
     return torch.tensor(rows, dtype=torch.bool)
+
+
+def _fusion_of(spec_path: Path, name: Any) -> str:
+    for key, value in FUSION_NAMES.items():
+        if name == value:
+            return key
+    raise EncoderLoadError(
+        f"{spec_path}: unknown fusion {name!r} (known: {', '.join(FUSION_NAMES.values())})"
+    )
 
 
 def build_encoder(
@@ -280,7 +359,7 @@ def encoder_spec(
         "mlp_hidden": list(c.mlp_hidden),
         "view_shape": list(enc.input_shape),
         "views": c.views,
-        "fusion": "mean-of-view-features",
+        "fusion": FUSION_NAMES[c.fusion],
         "training_view_subsets": view_subsets,
         "input": "rgb in [0,1] and depth in metres, channels (r,g,b,depth)"
         if c.encoder in ("resnet18", "small_cnn")
@@ -324,6 +403,7 @@ def load_encoder(bundle: Path) -> Encoder:
         features=int(spec["features"]),
         mlp_hidden=tuple(spec["mlp_hidden"]),
         views=int(spec.get("views", 0)),
+        fusion=_fusion_of(spec_path, spec.get("fusion", FUSION_NAMES["mean"])),
     )
     enc = Encoder(config, tuple(spec["view_shape"]))
     tensors = load_file(str(bundle / "encoder.safetensors"))

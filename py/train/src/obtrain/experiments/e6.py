@@ -22,6 +22,9 @@ true state) with a trained bundle:
   (:func:`obtrain.experiments.common.estimate`; ``bootstrap`` resamples, seed
   from ``bootstrap_seed`` and the statistic's label); also the expected
   reduction of a uniformly random other view (the mean over those views);
+- re-fusing the current view with itself (``o_0 ∪ o_0``, which the view-set
+  mask makes ``o_0``): its reduction must be 0 within its interval, and the
+  share of scenes whose chosen view is the current one;
 - the oracle ``argmax_b IG_true`` on the selection draw, scored on the scoring
   draw, and the inflation that reusing the selection draw gives (in reduction
   and in U units);
@@ -171,6 +174,7 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
         ),
         "chosen_view": reduction_estimate(u0_sc, fused(u_sc, b_star), cfg, f"{label}/chosen"),
         "oracle_view_independent": reduction_estimate(u0_sc, fused(u_sc, b_oracle), cfg, f"{label}/oracle"),
+        "refuse_current_view": reduction_estimate(u0_sc, u_sc[:, first], cfg, f"{label}/refuse"),
         "oracle_view_reusing_selection_draw": reduction_estimate(
             u0_sel, fused(u_sel, b_oracle), cfg, f"{label}/oracle_reuse"
         ),
@@ -218,6 +222,7 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
             "oracle_histogram": np.bincount(b_oracle, minlength=n_v).tolist(),
             "random_histogram": np.bincount(b_rand, minlength=n_v).tolist(),
             "chosen_equals_oracle": float(np.mean(b_star == b_oracle)),
+            "chosen_is_current_view": float(np.mean(b_star == first)),
         },
         "alpha_omega_held_out": {
             "mse": float(np.mean(err**2)),
@@ -314,6 +319,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         "config": cfg.to_dict(),
         "acquisition": acq_info,
         "encoder_training_view_subsets": training_view_subsets(bundle),
+        "encoder_fusion": json.loads((bundle / "encoder.json").read_text()).get("fusion"),
         "active_perception": res,
         "probe_update": probe,
         "probe_unavailable": None if probe is not None else "no synthetic_data/synthetic_run given",
