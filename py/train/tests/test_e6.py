@@ -119,3 +119,14 @@ def test_probe_update_on_the_synthetic_oracle(tmp_path: Path) -> None:
     # Reproducible: every draw is seeded.
     again = probe_update(bundle, data, tmp_path / "out", cfg)
     assert again["conditions"] == res["conditions"]
+
+
+def test_eval_config_refuses_unknown_keys() -> None:
+    # Every config loader refuses unknown keys: a misspelt [eval] key is named, not ignored.
+    from obtrain.experiments.common import EXTRA_KEYS, EvalConfig, ExperimentInputError
+
+    with pytest.raises(ExperimentInputError, match=r"unknown key 'e6_samples'"):
+        EvalConfig.from_dict({"bootstrap": 10, "e6_samples": 16})
+    cfg = EvalConfig.from_dict({"bootstrap": 10, "e6_k": 16, "first_view": 2})
+    assert cfg.extra == {"e6_k": 16, "first_view": 2} and set(cfg.extra) <= set(EXTRA_KEYS)
+    assert EvalConfig.from_dict(cfg.to_dict()) == cfg

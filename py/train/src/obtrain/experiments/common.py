@@ -50,6 +50,21 @@ class ExperimentInputError(ValueError):
     """An experiment lacks an input (a variant run, the synthetic corpus); the message names it."""
 
 
+EXTRA_KEYS = {
+    "acquisition_config": "E6: the acquisition TOML used when the bundle has no alpha_omega",
+    "e6_k": "E6: latent samples K of U and IG_true (default 32, the node's K)",
+    "e6_replicates": "E6: replicated Monte-Carlo draws (default 8)",
+    "first_view": "E6: the ring camera of the first view (default 0)",
+    "extra_seeds": "E7: run names of the main model's other seeds (written by the study)",
+    "ident_states": "E4: synthetic states of the identifiability check (default 50)",
+    "ident_sim_probes": "E4 (simulator): probes per scene (default 4)",
+    "ident_sim_rel_tol": "E4 (simulator): relative tolerance of the finite differences (default 1e-2)",
+    "ident_sim_scenes_per_object": "E4 (simulator): scenes per object (default 2)",
+    "ident_sim_step": "E4 (simulator): finite-difference step (default 1e-3)",
+}
+"""Experiment-specific ``[eval]`` keys (kept in :attr:`EvalConfig.extra`), with what each sets."""
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     """Settings of ``obtrain eval`` (the ``[eval]`` table of ``configs/study/*.toml``)."""
@@ -78,13 +93,20 @@ class EvalConfig:
 
     @staticmethod
     def from_dict(cfg: dict[str, Any]) -> EvalConfig:
+        """Reads an ``[eval]`` table; an unknown key raises :class:`ExperimentInputError` naming it
+        (the experiment-specific keys of :data:`EXTRA_KEYS` go to ``extra``)."""
         known = {f for f in EvalConfig.__dataclass_fields__ if f != "extra"}
         kwargs: dict[str, Any] = {}
         extra: dict[str, Any] = {}
-        for key, value in cfg.items():
-            if key not in known:
+        items = [(k, v) for k, v in cfg.items() if k != "extra"]
+        items += list(dict(cfg.get("extra") or {}).items())  # the form to_dict writes
+        for key, value in items:
+            if key in EXTRA_KEYS:
                 extra[key] = value
                 continue
+            if key not in known:
+                allowed = ", ".join(sorted(known | set(EXTRA_KEYS)))
+                raise ExperimentInputError(f"[eval]: unknown key {key!r} (known: {allowed})")
             if key in ("runs_dir", "synthetic_data", "synthetic_run"):
                 kwargs[key] = None if value in (None, "") else Path(value)
             elif key in ("alphas", "synthetic_alphas", "beta_sweep"):

@@ -36,7 +36,6 @@ one-per-scene and selected-action rows, which use fewer pairs, are reported as
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
@@ -80,8 +79,8 @@ class CalibrationFoldTooSmallError(ExperimentInputError):
 
 
 def min_calibration(alpha: float) -> int:
-    """The crate's smallest calibration set at level ``alpha``: ``ceil(1/alpha - 1)``."""
-    return max(1, math.ceil(1.0 / alpha - 1.0 - 1e-12))
+    """The crate's smallest calibration set at level ``alpha`` (``conformal::min_calibration_size``)."""
+    return int(conf.min_calibration_size(alpha))
 
 
 def check_calibration_size(data: Path, cfg: EvalConfig) -> None:
