@@ -24,7 +24,13 @@ import pytest
 
 from obtrain.config import load_fit_config
 from obtrain.experiments import EXPERIMENTS, UnknownExperimentError, load_experiment, parse_experiments
-from obtrain.experiments.common import RESULTS_SCHEMA, EvalConfig, estimate, risk_coverage
+from obtrain.experiments.common import (
+    RESULTS_SCHEMA,
+    EvalConfig,
+    ExperimentInputError,
+    estimate,
+    risk_coverage,
+)
 from obtrain.experiments.study import fit_plan, fit_scale, load_study_config, variant_overrides
 from obtrain.metrics import best_accuracy
 
@@ -159,6 +165,25 @@ def test_every_variant_of_the_study_is_a_valid_fit_config() -> None:
         'model.encoder="state_mlp"',
         "model.mlp_hidden=[256, 256]",
     ]
+
+
+def test_study_configs_load_and_refuse_unknown_keys(tmp_path: Path) -> None:
+    # Every config loader refuses unknown keys: each shipped study config loads, and a misspelt
+    # key in any of its tables is refused with the table named.
+    for path in sorted((REPO / "configs/study").glob("*.toml")):
+        load_study_config(path)
+    text = (REPO / "configs/study/study.toml").read_text()
+    for old, new, table in (
+        ("threads = 1", "threadz = 1", "study"),
+        ("workers = 2", "workerz = 2", "corpus"),
+        ("seed = 0\ntrain = 8000", "sead = 0\ntrain = 8000", "synthetic"),
+        ("small_fit_scenes = 520", "small_fit_scene = 520", "train"),
+    ):
+        assert old in text, old
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text.replace(old, new, 1))
+        with pytest.raises(ExperimentInputError, match=rf"unknown key\(s\) .* in \[{table}\]"):
+            load_study_config(bad)
 
 
 def test_the_study_trains_its_small_fits_on_the_first_scenes() -> None:

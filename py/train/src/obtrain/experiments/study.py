@@ -24,11 +24,10 @@ import os
 import subprocess
 import sys
 import time
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from obtrain.experiments.common import ExperimentInputError
 
@@ -73,6 +72,24 @@ def _req(table: dict[str, Any], key: str, where: str) -> Any:
     return table[key]
 
 
+STUDY_KEYS = {
+    "study": {"name", "scale", "seeds", "threads", "parallel_fits", "experiments", "results_doc"},
+    "train": {"config", "variants", "beta_sweep", "loo_objects", "small_fit_scenes", "full_scale"},
+    "synthetic": {"seed", "train", "val", "cal", "test", "candidates", "train_config"},
+    "corpus": {"name", "corpus", "sim_config", "workers"},
+}
+"""The keys of each study-config table (``[eval]`` is checked by :class:`EvalConfig`)."""
+
+
+def _check_keys(path: Path, name: str, table: Any) -> None:
+    if not isinstance(table, dict):
+        raise ExperimentInputError(f"{path}: [{name}] must be a table")
+    unknown = sorted(set(table) - STUDY_KEYS[name])
+    if unknown:
+        known = ", ".join(sorted(STUDY_KEYS[name]))
+        raise ExperimentInputError(f"{path}: unknown key(s) {unknown} in [{name}] (known: {known})")
+
+
 def load_study_config(path: Path) -> StudyConfig:
     try:
         raw = tomllib.loads(Path(path).read_text())
@@ -84,6 +101,13 @@ def load_study_config(path: Path) -> StudyConfig:
         raise ExperimentInputError(f"{path}: unknown table(s) {sorted(unknown)} (known: {sorted(known)})")
     st = _req(raw, "study", str(path))
     tr = _req(raw, "train", str(path))
+    for name, table in (
+        ("study", st),
+        ("train", tr),
+        ("synthetic", raw.get("synthetic", {})),
+        *(("corpus", c) for c in raw.get("corpus", [])),
+    ):
+        _check_keys(path, name, table)
     corpora = tuple(
         CorpusSpec(
             name=str(_req(c, "name", f"{path} [[corpus]]")),
