@@ -1,10 +1,11 @@
 //! `decision-node bench`: latency percentiles of the decision, in process
 //! and over iceoryx2, and sustained decisions per second.
 //!
-//! In process: the engine and the MCAP writer on synthetic latents (seeded
+//! In process: the real [`Session`] on synthetic latents (seeded
 //! mu ~ N(0, 0.5^2), logvar ~ -2 + N(0, 0.1^2), no candidates, so N_a are
-//! drawn from rho), timing receive-to-logged (latent record, both stages,
-//! decision record). Over iceoryx2: the real serving loop in a second thread
+//! drawn from rho), timing the decision thread's part (both stages, the
+//! decision record, the hand-off to the logger thread, which serialises and
+//! writes the MCAP log beside it), with how often the logger's queue was full. Over iceoryx2: the real serving loop in a second thread
 //! of this process, a client that publishes one latent, waits for its
 //! decision (round trip), and repeats; then a burst for throughput. The
 //! node's own receive-to-publish and receive-to-logged times come from the
@@ -79,7 +80,7 @@ fn in_process(bundle: &Bundle, cfg: &NodeConfig, opts: &BenchOptions, log_path: 
         }
     }
     let elapsed = start.elapsed().as_secs_f64();
-    session.finish()?;
+    let log = session.finish()?;
     for i in 0..(opts.n + warm) as u64 {
         let m = synthetic_latent(d, i);
         let t0 = Instant::now();
@@ -94,6 +95,7 @@ fn in_process(bundle: &Bundle, cfg: &NodeConfig, opts: &BenchOptions, log_path: 
         "decide_only": latency_summary(&decide_ns),
         "with_logging": latency_summary(&total_ns),
         "decisions_per_s": (opts.n + warm) as f64 / elapsed,
+        "log_queue_blocked": log.blocked,
     }))
 }
 
@@ -187,6 +189,7 @@ fn over_ipc(bundle: &Bundle, cfg: &NodeConfig, opts: &BenchOptions) -> Result<Va
     let n_rt = opts.ipc_n.min(summary.recv_to_publish_ns.len().saturating_sub(warm));
     v["node_recv_to_publish"] = latency_summary(&summary.recv_to_publish_ns[warm..warm + n_rt]);
     v["node_recv_to_logged"] = latency_summary(&summary.recv_to_logged_ns[warm..warm + n_rt]);
+    v["log_queue_blocked"] = json!(summary.log_queue_blocked);
     Ok(v)
 }
 

@@ -77,7 +77,8 @@ pub struct NodeSection {
     pub prefix: String,
     /// Node seed: decision `seq` draws its samples from ChaCha20 (seed, seq).
     pub seed: u64,
-    /// Threads that score a burst of latents (results do not depend on it).
+    /// Threads that score one decision: its K samples are split into
+    /// `threads` contiguous blocks (results do not depend on it).
     pub threads: usize,
     /// Busy-poll instead of sleeping on the WaitSet (trades a core for latency).
     pub spin: bool,
@@ -91,6 +92,11 @@ pub struct NodeSection {
     pub decision_memory: usize,
     /// iceoryx2 subscriber buffer (samples beyond it overwrite the oldest).
     pub buffer: usize,
+    /// Inputs (a latent or a feedback, with everything the node answered to
+    /// it) the logger thread may lag behind the decision thread (1..=65536).
+    /// When the queue is full the decision thread waits for room (never
+    /// drops a record) and counts the wait (`log_queue_blocked`).
+    pub log_queue: usize,
 }
 
 impl Default for NodeSection {
@@ -105,6 +111,7 @@ impl Default for NodeSection {
             flush_idle_ms: 100,
             decision_memory: 4096,
             buffer: 256,
+            log_queue: 256,
         }
     }
 }
@@ -269,6 +276,9 @@ impl NodeConfig {
         if n.buffer == 0 || n.buffer > 65536 {
             return bad("node.buffer", format!("{} is not in 1..=65536", n.buffer));
         }
+        if n.log_queue == 0 || n.log_queue > 65536 {
+            return bad("node.log_queue", format!("{} is not in 1..=65536", n.log_queue));
+        }
         if n.log.as_os_str().is_empty() {
             return bad("node.log", "must name a file".into());
         }
@@ -367,6 +377,8 @@ mod tests {
         assert!(err.contains("x.toml") && err.contains("decision.k"), "{err}");
         let err = NodeConfig::from_toml_str("[node]\nflush_every = 65\n", p).unwrap_err().to_string();
         assert!(err.contains("node.flush_every"), "{err}");
+        let err = NodeConfig::from_toml_str("[node]\nlog_queue = 0\n", p).unwrap_err().to_string();
+        assert!(err.contains("x.toml") && err.contains("node.log_queue"), "{err}");
         let err = NodeConfig::from_toml_str("[decision]\nbogus = 1\n", p).unwrap_err().to_string();
         assert!(err.contains("x.toml") && err.contains("bogus"), "{err}");
         let err = NodeConfig::from_toml_str("[decision]\nlambda = \"a\"\n", p).unwrap_err().to_string();

@@ -2,10 +2,12 @@
 //!
 //! A latent goes through two stages:
 //!
-//! 1. [`Engine::score`] (pure, any thread): validation, candidates (the
+//! 1. [`Engine::score`] (pure): validation, candidates (the
 //!    message's, or N_a from rho, [`crate::rng`]), K latent samples with the
-//!    ChaCha20 stream (node seed, seq) and the head's s and v per candidate
-//!    (`outcome_head::Head::mixture_into`).
+//!    ChaCha20 stream (node seed, seq) and the head's s and v per candidate,
+//!    the K x N_a head rows split over `node.threads` threads by a fixed
+//!    partition of the samples and reduced in sample order after the join
+//!    (bit-identical to `outcome_head::Head::mixture_into` on one thread).
 //! 2. [`Engine::decide`] (in input order): U = mean v; a sense verdict when
 //!    U > tau_U and the scene's budget remains; otherwise the singleton filter
 //!    at the current ACI level (`conformal`), then abstain or
@@ -29,7 +31,8 @@ use std::collections::{HashMap, VecDeque};
 
 use conformal::{AcceptRule, Aci, AciConfig, Filter, PredictionSet, Projection};
 use outcome_head::{
-    Acquisition, AcquisitionScratch, Assimilation, Gaussian, Head, Mixture, Outcome, Scratch, argmax_first,
+    Acquisition, AcquisitionScratch, Assimilation, Gaussian, Head, Mixture, N_OUTPUTS, Outcome, Scratch, argmax_first,
+    sample_latents, success_moments,
 };
 
 use crate::bundle::Bundle;
@@ -48,11 +51,12 @@ use crate::rng::{RHO_KEY_TAG, sample_candidates};
 /// Latent flags that make a latent a new prior for its scene.
 const NEW_PRIOR: u32 = LATENT_FLAG_REENCODED | LATENT_FLAG_SENSE_RESPONSE;
 
-/// Per-thread buffers of [`Engine::score`].
+/// Buffers of [`Engine::score`]: the samples, head outputs, s and v of one
+/// decision, and one head scratch per scoring thread.
 #[derive(Debug, Default, Clone)]
 pub struct Workspace {
     mix: Mixture,
-    scratch: Scratch,
+    scratch: Vec<Scratch>,
 }
 
 /// Why an input was rejected.
@@ -360,17 +364,7 @@ impl Engine {
         } else {
             out.cand = m.cand[..m.n_cand as usize].iter().flatten().copied().collect();
         }
-        let result = self.head.mixture_into(
-            &latent.mu,
-            &latent.logvar,
-            &out.cand,
-            self.cfg.decision.k,
-            self.cfg.node.seed,
-            m.seq,
-            &mut ws.mix,
-            &mut ws.scratch,
-        );
-        if let Err(e) = result {
+        if let Err(e) = self.mixture(&latent, &out.cand, m.seq, ws) {
             return Scored { reject: Some(Reject { code: RejectCode::Internal, detail: e.to_string() }), ..out };
         }
         if let Some(j) = ws.mix.s.iter().zip(&ws.mix.v).position(|(s, v)| !(s.is_finite() && v.is_finite())) {
@@ -383,30 +377,53 @@ impl Engine {
         out
     }
 
-    /// Stage 1 over a burst, on `threads` threads (the result does not
-    /// depend on the thread count). `wss` must hold at least one workspace.
-    pub fn score_batch(&self, msgs: &[LatentMsg], threads: usize, wss: &mut Vec<Workspace>) -> Vec<Scored> {
-        let threads = threads.clamp(1, msgs.len().max(1));
-        if wss.len() < threads {
-            wss.resize_with(threads, Workspace::default);
+    /// s and v of `cand` (row-major n x 7) on `latent`: K samples from the
+    /// ChaCha20 stream (node seed, `stream`) on this thread, the K x n head
+    /// rows on `node.threads` threads (the samples split into contiguous
+    /// blocks of ceil(K / threads), block i on thread i, each writing its own
+    /// rows), then s and v reduced over the samples in sample order after the
+    /// join (`outcome_head::success_moments`). Each head row depends on its
+    /// sample and candidate only, so the result is the same for every
+    /// thread count (and the same as `Head::mixture_into`).
+    fn mixture(&self, latent: &Gaussian, cand: &[f32], stream: u64, ws: &mut Workspace) -> outcome_head::Result<()> {
+        let (k, d, n_a) = (self.cfg.decision.k, self.head.latent_dim(), cand.len() / ACTION_DIM);
+        let mix = &mut ws.mix;
+        mix.z.resize(k * d, 0.0);
+        sample_latents(&latent.mu, &latent.logvar, k, self.cfg.node.seed, stream, &mut mix.z)?;
+        mix.outputs.resize(k * n_a * N_OUTPUTS, 0.0);
+        let threads = self.cfg.node.threads.clamp(1, k.max(1));
+        if ws.scratch.len() < threads {
+            ws.scratch.resize_with(threads, Scratch::default);
         }
         if threads == 1 {
-            return msgs.iter().map(|m| self.score(m, &mut wss[0])).collect();
+            self.head.forward(&mix.z, k, cand, n_a, &mut mix.outputs, &mut ws.scratch[0])?;
+        } else {
+            let per = k.div_ceil(threads);
+            let head = &self.head;
+            let mut blocks =
+                mix.z.chunks(per * d).zip(mix.outputs.chunks_mut(per * n_a * N_OUTPUTS)).zip(&mut ws.scratch);
+            let first = blocks.next();
+            let results = std::thread::scope(|scope| {
+                let handles: Vec<_> = blocks
+                    .map(|((z, out), sc)| scope.spawn(move || head.forward(z, z.len() / d, cand, n_a, out, sc)))
+                    .collect();
+                let mut results = Vec::with_capacity(threads);
+                if let Some(((z, out), sc)) = first {
+                    results.push(head.forward(z, z.len() / d, cand, n_a, out, sc));
+                }
+                for h in handles {
+                    // A panic in a scoring thread is a bug; re-raise it here.
+                    results.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+                }
+                results
+            });
+            // The first error in block order.
+            results.into_iter().collect::<outcome_head::Result<Vec<()>>>()?;
         }
-        let chunk = msgs.len().div_ceil(threads);
-        let mut parts: Vec<Vec<Scored>> = Vec::with_capacity(threads);
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = msgs
-                .chunks(chunk)
-                .zip(wss.iter_mut())
-                .map(|(part, ws)| scope.spawn(move || part.iter().map(|m| self.score(m, ws)).collect::<Vec<_>>()))
-                .collect();
-            for h in handles {
-                // A panic in a scoring thread is a bug; re-raise it here.
-                parts.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
-            }
-        });
-        parts.into_iter().flatten().collect()
+        mix.s.resize(n_a, 0.0);
+        mix.v.resize(n_a, 0.0);
+        success_moments(&mix.outputs, k, n_a, &mut mix.s, &mut mix.v);
+        Ok(())
     }
 
     /// Counts the reject and builds its `/ob/reject` record (`kind` is

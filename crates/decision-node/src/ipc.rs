@@ -202,6 +202,12 @@ pub struct DeliveryRecord {
     /// FeedbackMsgs received so far (`totals` only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub feedback_received: Option<u64>,
+    /// Times the decision thread found the log queue full and waited (`totals` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log_queue_blocked: Option<u64>,
+    /// Log queue capacity, entries (`totals` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log_queue: Option<u64>,
 }
 
 impl DeliveryRecord {
@@ -219,10 +225,12 @@ impl DeliveryRecord {
             undelivered_total: counts.undelivered,
             latents_received: None,
             feedback_received: None,
+            log_queue_blocked: None,
+            log_queue: None,
         }
     }
 
-    fn totals(counts: &DeliveryCounts) -> Self {
+    fn totals(counts: &DeliveryCounts, queue: &crate::logger::LogStats, capacity: usize) -> Self {
         Self {
             kind: "totals",
             answer_to: None,
@@ -235,6 +243,8 @@ impl DeliveryRecord {
             undelivered_total: counts.undelivered,
             latents_received: Some(counts.latents_received),
             feedback_received: Some(counts.feedback_received),
+            log_queue_blocked: Some(queue.blocked),
+            log_queue: Some(capacity as u64),
         }
     }
 }
@@ -257,10 +267,15 @@ pub struct ServeSummary {
     pub counts: Counts,
     /// Receive-to-publish per decision, ns (when collected).
     pub recv_to_publish_ns: Vec<u64>,
-    /// Receive-to-logged (publish and both log records written) per decision, ns.
+    /// Receive-to-logged (published, its log entry in the logger's queue) per decision, ns.
     pub recv_to_logged_ns: Vec<u64>,
     /// Messages written to the log.
     pub logged: u64,
+    /// Times the decision thread found the log queue full and waited
+    /// (`node.log_queue`; nothing is dropped).
+    pub log_queue_blocked: u64,
+    /// Total time it waited, ns.
+    pub log_queue_blocked_ns: u64,
     /// Published, undelivered and received counts.
     pub delivery: DeliveryCounts,
     /// Why the loop ended.
@@ -381,7 +396,7 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
     let log_delivery = |session: &mut Session| -> Result<()> {
         let records = std::mem::take(&mut delivery.borrow_mut().1);
         for rec in &records {
-            session.log.write(Channel::Delivery, rec)?;
+            session.record(Channel::Delivery, rec)?;
         }
         Ok(())
     };
@@ -421,9 +436,8 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
         use std::io::Write;
         let _ = std::io::stdout().flush();
     }
-    let flush_idle = Duration::from_millis(cfg.node.flush_idle_ms);
+    // The logger thread flushes after node.flush_idle_ms without input (crate::logger).
     let stop_requested = || opts.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
-    let mut last_activity = Instant::now();
     let mut last_cleanup = Instant::now();
     let result: Result<String> = (|| {
         if cfg.node.spin {
@@ -431,7 +445,6 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
             loop {
                 if process(&mut session)? > 0 {
                     idle_loops = 0;
-                    last_activity = Instant::now();
                     continue;
                 }
                 idle_loops += 1;
@@ -441,9 +454,6 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
                     }
                     if stop_requested() {
                         return Ok("stop flag".into());
-                    }
-                    if session.log.pending() > 0 && last_activity.elapsed() >= flush_idle {
-                        session.log.flush()?;
                     }
                     if last_cleanup.elapsed() > Duration::from_secs(5) {
                         let _ = node.try_cleanup_dead_nodes();
@@ -461,24 +471,11 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
             // whose notification was coalesced, are drained here as well.
             let _ = ports.latent_listener.try_wait(|_| {});
             let _ = ports.feedback_listener.try_wait(|_| {});
-            if process(&mut session)? > 0 {
-                last_activity = Instant::now();
-            }
+            process(&mut session)?;
             if stop_requested() {
                 return Ok("stop flag".into());
             }
-            let mut timeout = if session.log.pending() > 0 {
-                flush_idle.saturating_sub(last_activity.elapsed())
-            } else {
-                Duration::from_secs(5)
-            };
-            if opts.stop.is_some() {
-                timeout = timeout.min(Duration::from_millis(50));
-            }
-            if timeout.is_zero() {
-                session.log.flush()?;
-                continue;
-            }
+            let timeout = if opts.stop.is_some() { Duration::from_millis(50) } else { Duration::from_secs(5) };
             let r = waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
                 .map_err(|e| ipc_err("waitset wait", e))?;
@@ -505,13 +502,16 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
         }
     };
     let delivery = delivery.into_inner().0;
-    session.log.write(Channel::Delivery, &DeliveryRecord::totals(&delivery))?;
-    session.finish()?;
+    let queue = session.log_stats();
+    session.record(Channel::Delivery, &DeliveryRecord::totals(&delivery, &queue, cfg.node.log_queue))?;
+    let log = session.finish()?;
     let summary = ServeSummary {
         counts: session.engine.counts().clone(),
         recv_to_publish_ns: std::mem::take(&mut session.recv_to_publish_ns),
         recv_to_logged_ns: std::mem::take(&mut session.recv_to_logged_ns),
-        logged: session.log.written(),
+        logged: log.written,
+        log_queue_blocked: log.blocked,
+        log_queue_blocked_ns: log.blocked_ns,
         delivery,
         stopped_by,
     };
@@ -520,7 +520,8 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
         let d = &summary.delivery;
         eprintln!(
             "decision-node stopped ({}): act {} abstain {} sense {} rejected {} (rejects total {}), feedback {}, \
-             received latents {} feedback {}, published {} undelivered {}, logged {} messages to {}",
+             received latents {} feedback {}, published {} undelivered {}, logged {} messages to {} \
+             (log queue full {} times, {:.3} ms waited)",
             summary.stopped_by,
             c.verdicts[0],
             c.verdicts[1],
@@ -533,7 +534,9 @@ pub fn serve(bundle: &Bundle, cfg: NodeConfig, opts: ServeOptions) -> Result<Ser
             d.published,
             d.undelivered,
             summary.logged,
-            cfg.node.log.display()
+            cfg.node.log.display(),
+            summary.log_queue_blocked,
+            summary.log_queue_blocked_ns as f64 / 1e6
         );
     }
     Ok(summary)

@@ -9,6 +9,7 @@ pub mod error;
 pub mod harness;
 pub mod ipc;
 pub mod log;
+pub mod logger;
 pub mod msg;
 pub mod record;
 pub mod replay;

@@ -2,7 +2,9 @@
 //!
 //! Replay rebuilds the engine from the `/ob/config` record and the bundle,
 //! feeds the logged inputs (`/ob/latent`, `/ob/feedback`) in file order
-//! through the same code, and compares every output record (`/ob/decision`,
+//! through the serving loop's own [`Session`] (its entries kept in memory
+//! instead of going to the logger thread, and serialised by the logger's
+//! [`Entry::records`]), and compares every output record (`/ob/decision`,
 //! `/ob/aci`, `/ob/reject`, `/ob/probe`) with the logged one, field by field
 //! (as JSON text, so every float compares bit for bit, -0 included), after
 //! dropping the run-varying `timing` key. Decision payloads are compared as
@@ -10,20 +12,22 @@
 //! decision used (`latent_used`) are compared like every other field.
 //! `/ob/delivery` records (which subscribers received a message) depend on
 //! the run and are not compared.
-//! Scoring runs on `threads` threads; the result does not depend on it.
+//! Each decision is scored on `threads` threads; the result does not depend on it.
 
 use serde_json::Value;
 
 use crate::bundle::Bundle;
 use crate::config::NodeConfig;
-use crate::decide::{Engine, FeedbackOutcome, Workspace};
+use crate::decide::Engine;
 use crate::error::{Error, Result};
 use crate::log::{
     LogContents, LoggedMessage, TOPIC_ACI, TOPIC_CONFIG, TOPIC_DECISION, TOPIC_DELIVERY, TOPIC_FEEDBACK, TOPIC_LATENT,
     TOPIC_PROBE, TOPIC_REJECT,
 };
-use crate::msg::{LatentMsg, decision_from_bytes};
+use crate::logger::Entry;
+use crate::msg::decision_from_bytes;
 use crate::record::{FeedbackRecord, LatentRecord, unhex};
+use crate::session::Session;
 
 /// The first output that differs.
 #[derive(Debug, Clone, PartialEq)]
@@ -106,11 +110,6 @@ fn strip(mut v: Value) -> Value {
     v
 }
 
-fn canonical<T: serde::Serialize>(rec: &T) -> Value {
-    // Through text, so that f32 values compare as the log spells them.
-    serde_json::to_string(rec).ok().and_then(|s| serde_json::from_str(&s).ok()).map_or(Value::Null, strip)
-}
-
 fn describe(v: Option<&Value>) -> String {
     v.map_or_else(|| "(absent)".into(), |v| v.to_string())
 }
@@ -177,26 +176,28 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
             reason: format!("the log used calibration {logged_cal}, this one is {}", bundle.calibration_sha256),
         });
     }
-    let mut engine = Engine::new(bundle, cfg)?;
+    let mut cfg = cfg;
+    cfg.node.threads = threads.clamp(1, 64);
+    // The serving loop's own code: a session whose entries are kept, not logged.
+    let mut session = Session::collecting(Engine::new(bundle, cfg)?);
+    let mut no_publish = |_m: crate::msg::DecisionMsg| -> Result<()> { Ok(()) };
 
-    // Inputs and expected outputs, in file order.
-    enum Input {
-        Latent(Box<LatentMsg>),
-        Feedback(crate::msg::FeedbackMsg),
-    }
-    let mut inputs = Vec::new();
+    // Feed the inputs in file order; collect the expected outputs.
+    let mut inputs = 0;
     let mut expected: Vec<&LoggedMessage> = Vec::new();
     for m in &log.messages[1..] {
         match m.topic.as_str() {
             TOPIC_LATENT => {
                 let r: LatentRecord =
                     serde_json::from_value(m.json.clone()).map_err(|e| record_err(log, m, e.to_string()))?;
-                inputs.push(Input::Latent(Box::new(r.to_msg())));
+                session.latents(&[(r.to_msg(), r.timing.recv_ns)], &mut no_publish)?;
+                inputs += 1;
             }
             TOPIC_FEEDBACK => {
                 let r: FeedbackRecord =
                     serde_json::from_value(m.json.clone()).map_err(|e| record_err(log, m, e.to_string()))?;
-                inputs.push(Input::Feedback(r.to_msg()));
+                session.feedback(&r.to_msg(), r.timing.recv_ns, &mut no_publish)?;
+                inputs += 1;
             }
             TOPIC_DECISION | TOPIC_ACI | TOPIC_REJECT | TOPIC_PROBE => expected.push(m),
             // Transport records (what subscribers received) depend on the run, not the inputs.
@@ -206,41 +207,24 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
         }
     }
 
-    // Stage 1 for every latent, in parallel; stage 2 in order.
-    let latents: Vec<LatentMsg> =
-        inputs.iter().filter_map(|i| if let Input::Latent(m) = i { Some(**m) } else { None }).collect();
-    let mut wss = vec![Workspace::default()];
-    let mut scored = Vec::with_capacity(latents.len());
-    for window in latents.chunks(4096) {
-        scored.extend(engine.score_batch(window, threads, &mut wss));
-    }
-    let mut scored = scored.into_iter();
+    // The outputs, in the order the logger writes them (`Entry::records`).
     let mut produced: Vec<(&'static str, Value, Option<u64>)> = Vec::new();
-    for input in &inputs {
-        match input {
-            Input::Latent(m) => {
-                let s = scored.next().unwrap_or_default();
-                let out = engine.decide(m, s);
-                if let Some(p) = &out.probe {
-                    produced.push((TOPIC_PROBE, canonical(p), Some(m.seq)));
-                }
-                if let Some(rej) = &out.reject {
-                    produced.push((TOPIC_REJECT, canonical(rej), Some(m.seq)));
-                }
-                produced.push((TOPIC_DECISION, canonical(&out.record), Some(m.seq)));
+    let mut buf = Vec::new();
+    for entry in session.take_entries() {
+        let seq = match &entry {
+            Entry::Latent { input, .. } => Some(input.seq),
+            Entry::Feedback { input, .. } => Some(input.decision_seq),
+            Entry::Record(..) => None,
+        };
+        entry.records(&mut buf, &mut |channel, data| {
+            let topic = channel.topic();
+            if matches!(topic, TOPIC_DECISION | TOPIC_ACI | TOPIC_REJECT | TOPIC_PROBE) {
+                let v: Value = serde_json::from_slice(data)
+                    .map_err(|e| Error::Mcap { file: log.path.clone(), message: format!("replayed {topic}: {e}") })?;
+                produced.push((topic, strip(v), seq));
             }
-            Input::Feedback(f) => match engine.on_feedback(f) {
-                FeedbackOutcome::Applied(rec, probe) => {
-                    produced.push((TOPIC_ACI, canonical(&rec), Some(f.decision_seq)));
-                    if let Some(p) = probe {
-                        produced.push((TOPIC_PROBE, canonical(&p), Some(f.decision_seq)));
-                    }
-                }
-                FeedbackOutcome::Rejected(_, rec) => {
-                    produced.push((TOPIC_REJECT, canonical(&rec), Some(f.decision_seq)));
-                }
-            },
-        }
+            Ok(())
+        })?;
     }
 
     let mut divergence = None;
@@ -279,7 +263,7 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
             fields: vec!["the log has an output that replay did not produce".into()],
         });
     }
-    Ok(ReplayReport { inputs: inputs.len(), compared, divergence, truncated: log.truncated.clone() })
+    Ok(ReplayReport { inputs, compared, divergence, truncated: log.truncated.clone() })
 }
 
 fn percentile(sorted: &[u64], p: f64) -> Option<u64> {

@@ -32,6 +32,46 @@ fn same_inputs_twice_give_identical_payloads_and_threads_agree() {
     assert!(a.iter().any(|m| m.reject_code == 101) && a.iter().any(|m| m.reject_code == 102));
 }
 
+/// The logged decision records (their bytes in the log, without the
+/// run-varying `timing` object) of one decision split over 1, 2 and 3
+/// threads are identical (issue 16: a fixed partition of the K x N_a pairs
+/// and a fixed reduction order).
+#[test]
+fn logged_decision_records_are_identical_for_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let b = bundle();
+    let logged = |threads: usize| -> Vec<Vec<u8>> {
+        let path = dir.path().join(format!("t{threads}.mcap"));
+        run_script(&b, config(&path, threads));
+        let mut out = Vec::new();
+        decision_node::log::visit_log(&path, |_, topic, data| {
+            if topic == "/ob/decision" {
+                let text = std::str::from_utf8(data).unwrap();
+                let cut = text.find(",\"timing\":").expect("a timing key");
+                let end = cut + text[cut..].find('}').unwrap() + 1;
+                out.push([&data[..cut], &data[end..]].concat());
+            }
+            Ok(())
+        })
+        .unwrap();
+        out
+    };
+    let one = logged(1);
+    assert!(one.len() > 20, "{} decisions", one.len());
+    for threads in [2, 3] {
+        let other = logged(threads);
+        assert_eq!(one.len(), other.len());
+        for (i, (a, b)) in one.iter().zip(&other).enumerate() {
+            assert!(
+                a == b,
+                "decision {i} differs on {threads} threads:\n{}\n{}",
+                String::from_utf8_lossy(a),
+                String::from_utf8_lossy(b)
+            );
+        }
+    }
+}
+
 #[test]
 fn replay_is_bit_exact_on_one_and_two_threads() {
     let dir = tempfile::tempdir().unwrap();
