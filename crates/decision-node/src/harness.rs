@@ -88,7 +88,7 @@ pub fn safetensors(tensors: &[(String, Vec<usize>, Vec<f32>)]) -> Vec<u8> {
 }
 
 /// Seeded weights for the tensors of a layout (xorshift, uniform in +-1/sqrt(fan in)).
-fn weights(shapes: &[(String, Vec<usize>)], seed: u64) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+pub(crate) fn weights(shapes: &[(String, Vec<usize>)], seed: u64) -> Vec<(String, Vec<usize>, Vec<f32>)> {
     let mut x = seed | 1;
     shapes
         .iter()

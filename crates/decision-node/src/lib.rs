@@ -6,6 +6,7 @@ pub mod bundle;
 pub mod config;
 pub mod decide;
 pub mod error;
+pub mod golden;
 pub mod harness;
 pub mod ipc;
 pub mod log;
