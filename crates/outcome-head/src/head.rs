@@ -14,26 +14,29 @@
 //!
 //! [`Head::forward`] evaluates the K x N_a cross product: FiLM parameters once
 //! per z, the action embedding once per a, and the trunk as one matrix product
-//! per layer over all K * N_a pairs (faer, sequential), so the hot path has no
-//! per-pair allocation; buffers live in a reusable [`Scratch`].
+//! per layer over all K * N_a pairs ([`crate::gemm`], one thread, the same
+//! bits on every path), so the hot path has no per-pair allocation; buffers
+//! live in a reusable [`Scratch`].
 
 use std::path::Path;
-
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::bundle::{HeadBundle, HeadSpec, N_OUTPUTS};
 use crate::error::{Error, Result};
 use crate::features::ActionFeatures;
+use crate::gemm::{Isa, PackedB, matmul};
 use crate::kernels;
 
-/// One affine layer, `y = W x + b`, with `W` stored row-major (out x in).
+/// One affine layer, `y = W x + b`, with `W` stored row-major (out x in) and
+/// packed for the kernels of one path: `W^T` for the forward pass and `W` for
+/// the reverse pass ([`PackedB`]).
 #[derive(Debug, Clone)]
 pub(crate) struct Dense {
     pub(crate) weight: Vec<f32>,
     pub(crate) bias: Vec<f32>,
     pub(crate) n_in: usize,
     pub(crate) n_out: usize,
+    fwd: PackedB,
+    bwd: PackedB,
 }
 
 impl Dense {
@@ -55,33 +58,47 @@ impl Dense {
             let name = format!("{prefix}.{suffix}");
             tensors.remove(&name).ok_or_else(|| Error::MissingTensor { file: file.to_path_buf(), tensor: name })
         };
-        Ok(Self { weight: get("weight")?, bias: get("bias")?, n_in, n_out })
+        let isa = crate::gemm::isa()?;
+        Ok(Self::new(get("weight")?, get("bias")?, n_in, n_out, isa))
     }
 
-    /// `y = x W^T` for `rows` row-major inputs, then bias (and SiLU).
+    /// A layer of `weight` (n_out x n_in row-major) and `bias`, packed for `isa`.
+    pub(crate) fn new(weight: Vec<f32>, bias: Vec<f32>, n_in: usize, n_out: usize, isa: Isa) -> Self {
+        let fwd = PackedB::transposed(isa, &weight, n_out, n_in);
+        let bwd = PackedB::plain(isa, &weight, n_out, n_in);
+        Self { weight, bias, n_in, n_out, fwd, bwd }
+    }
+
+    /// The path the layer's kernels run.
+    pub(crate) fn isa(&self) -> Isa {
+        self.fwd.isa()
+    }
+
+    /// The same layer packed for `isa` (which the caller checked is supported).
+    pub(crate) fn repacked(&self, isa: Isa) -> Self {
+        Self::new(self.weight.clone(), self.bias.clone(), self.n_in, self.n_out, isa)
+    }
+
+    /// `y = x W^T` for `rows` row-major inputs, then bias (and SiLU), each
+    /// block of rows finished while it is in L1.
     pub(crate) fn apply(&self, x: &[f32], rows: usize, y: &mut [f32], silu: bool) {
-        let x = &x[..rows * self.n_in];
-        let y = &mut y[..rows * self.n_out];
-        let lhs = MatRef::from_row_major_slice(x, rows, self.n_in);
-        // W is out x in row-major, which is W^T (in x out) column-major.
-        let rhs = MatRef::from_column_major_slice(&self.weight, self.n_in, self.n_out);
-        let dst = MatMut::from_row_major_slice_mut(y, rows, self.n_out);
-        matmul(dst, Accum::Replace, lhs, rhs, 1.0_f32, Par::Seq);
+        let isa = self.isa();
+        let bias = &self.bias;
         if silu {
-            kernels::bias_silu(y, &self.bias);
+            matmul(x, rows, &self.fwd, y, &mut |blk| kernels::bias_silu(isa, blk, bias));
         } else {
-            kernels::add_bias(y, &self.bias);
+            matmul(x, rows, &self.fwd, y, &mut |blk| kernels::add_bias(isa, blk, bias));
         }
+    }
+
+    /// `y = x W^T` without the bias, for `rows` row-major inputs.
+    pub(crate) fn apply_linear(&self, x: &[f32], rows: usize, y: &mut [f32]) {
+        matmul(x, rows, &self.fwd, y, &mut |_| {});
     }
 
     /// Reverse mode: `g_x = g_y W` for `rows` row-major output gradients.
     pub(crate) fn backward(&self, g_y: &[f32], rows: usize, g_x: &mut [f32]) {
-        let g_y = &g_y[..rows * self.n_out];
-        let g_x = &mut g_x[..rows * self.n_in];
-        let lhs = MatRef::from_row_major_slice(g_y, rows, self.n_out);
-        let rhs = MatRef::from_row_major_slice(&self.weight, self.n_out, self.n_in);
-        let dst = MatMut::from_row_major_slice_mut(g_x, rows, self.n_in);
-        matmul(dst, Accum::Replace, lhs, rhs, 1.0_f32, Par::Seq);
+        matmul(g_y, rows, &self.bwd, g_x, &mut |_| {});
     }
 }
 
@@ -139,6 +156,37 @@ impl Head {
         }
         let out = Dense::take(&mut bundle, "out", n_in, N_OUTPUTS)?;
         Ok(Self { spec, features, action, gamma, beta, trunk, out })
+    }
+
+    /// The kernel path this head runs ([`crate::gemm`]): the process default
+    /// ([`crate::gemm::isa`]) unless [`Head::with_isa`] changed it.
+    pub fn isa(&self) -> Isa {
+        self.out.isa()
+    }
+
+    /// The same head on the kernel path `isa` (weights repacked): for tests
+    /// and replays that compare paths in one process. Every path returns the
+    /// same bits.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] when this CPU lacks `isa`.
+    pub fn with_isa(&self, isa: Isa) -> Result<Self> {
+        if !isa.supported() {
+            return Err(Error::InvalidArgument {
+                name: "isa",
+                message: format!("{} is not supported by this CPU", isa.name()),
+            });
+        }
+        let re = |layers: &[Dense]| layers.iter().map(|l| l.repacked(isa)).collect();
+        Ok(Self {
+            spec: self.spec.clone(),
+            features: self.features,
+            action: re(&self.action),
+            gamma: self.gamma.repacked(isa),
+            beta: self.beta.repacked(isa),
+            trunk: re(&self.trunk),
+            out: self.out.repacked(isa),
+        })
     }
 
     /// The action chart the action MLP reads (`action_features` of `head.json`).
@@ -279,6 +327,7 @@ impl Head {
         let mut h: &mut Vec<f32> = p0;
         let mut spare: &mut Vec<f32> = p1;
         kernels::film(
+            self.isa(),
             &scratch.gamma[..k * emb_width],
             &scratch.beta[..k * emb_width],
             &emb[..n_a * emb_width],

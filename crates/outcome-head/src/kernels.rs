@@ -1,16 +1,22 @@
 //! Element-wise kernels of the forward pass: bias + SiLU, FiLM.
 //!
-//! Each kernel is written once as plain Rust and compiled twice: for the
-//! baseline target and, on x86-64 CPUs that report AVX2 and FMA at run time,
-//! with those features enabled so that LLVM vectorises it 8 lanes wide. Both
-//! builds run the same operations in the same order (Rust never contracts
-//! `a * b + c` into a fused multiply-add on its own), so they return the same
-//! bits and the choice of path cannot change a logged decision.
+//! Each kernel is written once as plain Rust and compiled for the baseline
+//! target, with FMA, with AVX2 + FMA and with AVX-512F enabled, so that LLVM
+//! vectorises it 8 or 16 lanes wide; the caller names the path ([`Isa`], the
+//! head's path of [`crate::gemm`]). All builds run the same operations in the
+//! same order: Rust never contracts `a * b + c` into a fused multiply-add on
+//! its own, and the fused ones are written as `f32::mul_add`, exactly rounded
+//! in every build. So they return the same bits and the choice of path cannot
+//! change a logged decision.
+
+use crate::gemm::Isa;
 
 /// `exp(x)` for f32, Cephes-style: range reduction by `ln 2` with a two-part
-/// constant and a degree-6 polynomial, then scaling by `2^n` through the
-/// exponent bits. Relative error about 2 ulp on `[-87, 88]`; inputs are
-/// clamped to that interval (so it saturates instead of overflowing).
+/// constant and a degree-6 polynomial (Horner), then scaling by `2^n` through
+/// the exponent bits. Every multiply-add is an explicit `f32::mul_add` (one
+/// rounding, a vector FMA in the SIMD builds), so every build rounds alike.
+/// Relative error about 2 ulp on `[-87, 88]`; inputs are clamped to that
+/// interval (so it saturates instead of overflowing).
 #[inline(always)]
 fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -20,17 +26,18 @@ fn exp_f32(x: f32) -> f32 {
     // integer in the low mantissa bits.
     const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
-    let shifted = x * LOG2E + ROUND;
+    let shifted = x.mul_add(LOG2E, ROUND);
     let n = shifted - ROUND;
     let n_int = (shifted.to_bits() as i32).wrapping_sub(ROUND.to_bits() as i32);
-    let r = x - n * LN2_HI - n * LN2_LO;
+    let r = (-n).mul_add(LN2_HI, x);
+    let r = (-n).mul_add(LN2_LO, r);
     let mut p = 1.987_569_1e-4_f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 0.5;
-    let e = p * (r * r) + r + 1.0;
+    p = p.mul_add(r, 1.398_199_9e-3);
+    p = p.mul_add(r, 8.333_452e-3);
+    p = p.mul_add(r, 4.166_579_6e-2);
+    p = p.mul_add(r, 1.666_666_5e-1);
+    p = p.mul_add(r, 0.5);
+    let e = p.mul_add(r * r, r) + 1.0;
     let scale = f32::from_bits(((n_int + 127) as u32) << 23);
     e * scale
 }
@@ -73,18 +80,38 @@ fn film_body(gamma: &[f32], beta: &[f32], emb: &[f32], width: usize, out: &mut [
 macro_rules! dispatch {
     ($(#[$doc:meta])* pub fn $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
         $(#[$doc])*
-        pub fn $name($($arg: $ty),*) {
+        ///
+        /// Runs on `isa` ([`Isa::Scalar`], or a path this CPU lacks: the
+        /// portable build, compiled with FMA where the CPU has it so that
+        /// `mul_add` is one instruction, not a libm call); every build
+        /// returns the same bits.
+        pub fn $name(isa: Isa, $($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "fma")]
+                fn fma($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
                 #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) {
                     $body($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                    // SAFETY: the CPU reports both features the function was compiled for.
-                    return unsafe { avx2($($arg),*) };
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn avx512($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                let path = if isa.supported() { isa } else { Isa::Scalar };
+                // SAFETY: each build runs only where the CPU reports its features.
+                unsafe {
+                    match path {
+                        Isa::Avx512 => return avx512($($arg),*),
+                        Isa::Avx2 => return avx2($($arg),*),
+                        Isa::Scalar if std::arch::is_x86_feature_detected!("fma") => return fma($($arg),*),
+                        Isa::Scalar => {}
+                    }
                 }
             }
+            let _ = isa;
             $body($($arg),*)
         }
     };
@@ -144,14 +171,18 @@ mod tests {
     fn dispatched_and_scalar_paths_agree_bitwise() {
         let bias: Vec<f32> = (0..37).map(|i| (i as f32 - 18.0) * 0.37).collect();
         let base: Vec<f32> = (0..37 * 5).map(|i| ((i * 7919) % 211) as f32 * 0.11 - 11.0).collect();
-        let mut fast = base.clone();
-        bias_silu(&mut fast, &bias);
         let mut slow = base.clone();
         bias_silu_body(&mut slow, &bias);
-        assert_eq!(
-            fast.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-            slow.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
-        );
+        for isa in Isa::ALL {
+            let mut fast = base.clone();
+            bias_silu(isa, &mut fast, &bias);
+            assert_eq!(
+                fast.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                slow.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                "{}",
+                isa.name()
+            );
+        }
     }
 
     #[test]
@@ -161,7 +192,7 @@ mod tests {
         let beta = [0.5, -0.5, 1.0, -1.0];
         let emb = [1.0, 1.0, 2.0, 2.0, 3.0, 3.0];
         let mut out = [0.0; 12];
-        film(&gamma, &beta, &emb, 2, &mut out);
+        film(Isa::widest(), &gamma, &beta, &emb, 2, &mut out);
         assert_eq!(out, [1.5, 1.5, 2.5, 3.5, 3.5, 5.5, 4.0, 3.0, 7.0, 7.0, 10.0, 11.0]);
     }
 }

@@ -5,6 +5,7 @@ pub mod acquisition;
 pub mod bundle;
 pub mod error;
 pub mod features;
+pub mod gemm;
 pub mod head;
 mod kernels;
 pub mod mixture;
@@ -15,6 +16,7 @@ pub use acquisition::{Acquisition, AcquisitionScratch, AcquisitionSpec, argmax_f
 pub use bundle::{HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
 pub use error::{Error, Result};
 pub use features::ActionFeatures;
+pub use gemm::{Isa, active_isa};
 pub use head::{Head, Scratch};
 pub use mixture::{LogLik, Mixture, Outcome, d_marg, d_post, rng_for, sample_latents, success_moments};
 pub use tta::{Assimilation, Gaussian, HeadProbe, ProbeLikelihood, TtaConfig};

@@ -5,32 +5,49 @@
 //! nominal figure wrong): a register-resident loop of 12 independent
 //! accumulators, each a vector fused multiply-add per iteration (AVX-512 when
 //! the CPU reports it, else AVX2 + FMA), so that no load, store or dependency
-//! limits it. Flops = iterations x 12 x lanes x 2. Best of several timed runs.
+//! limits it. Flops = iterations x 12 x lanes x 2. Best of 40 short timed runs.
+//! [`fma_peak_gflops_for`] measures the peak of one kernel path
+//! ([`crate::gemm::Isa`]), the denominator for a head run on that path.
 
 use std::time::Instant;
 
+use crate::gemm::Isa;
+
 /// Measured f32 FMA throughput of one core in GFLOP/s, and the vector width
-/// (lanes) used; `None` on CPUs without AVX2 + FMA.
+/// (lanes) used, with the widest vectors the CPU reports (AVX-512F, else
+/// AVX2 + FMA); `None` on CPUs without AVX2 + FMA.
 pub fn fma_peak_gflops() -> Option<(f64, usize)> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: avx512f is reported by the CPU.
-            return Some((best(|n| unsafe { x86::fma512(n) }, 16), 16));
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: avx2 and fma are reported by the CPU.
-            return Some((best(|n| unsafe { x86::fma256(n) }, 8), 8));
-        }
-    }
-    None
+    let widest = Isa::widest();
+    fma_peak_gflops_for(widest).map(|g| (g, widest.lanes()))
 }
 
+/// Measured f32 FMA throughput of one core in GFLOP/s with the vectors of
+/// `isa`; `None` for the scalar path or a path this CPU lacks.
+pub fn fma_peak_gflops_for(isa: Isa) -> Option<f64> {
+    if !isa.supported() {
+        return None;
+    }
+    match isa {
+        Isa::Scalar => None,
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: avx512f is reported by the CPU (checked above).
+        Isa::Avx512 => Some(best(|n| unsafe { x86::fma512(n) }, 16)),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: avx2 and fma are reported by the CPU (checked above).
+        Isa::Avx2 => Some(best(|n| unsafe { x86::fma256(n) }, 8)),
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => None,
+    }
+}
+
+/// The best of many short timed runs (about 2 ms each at 200 GFLOP/s), after
+/// a warm-up: on a shared core a short run is likelier to run uninterrupted,
+/// and the best run is the one that did.
 fn best(run: impl Fn(u64) -> f32, lanes: usize) -> f64 {
-    let iters: u64 = 20_000_000;
+    let iters: u64 = 1_000_000;
     let mut best = 0.0_f64;
-    let mut sink = 0.0_f32;
-    for _ in 0..5 {
+    let mut sink = run(4 * iters);
+    for _ in 0..40 {
         let t = Instant::now();
         sink += run(iters);
         let secs = t.elapsed().as_secs_f64();

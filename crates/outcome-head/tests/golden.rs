@@ -82,3 +82,36 @@ fn mixture_is_reproducible_per_seed_and_stream() {
     assert_eq!(s, m1.s);
     assert_eq!(v, m1.v);
 }
+
+/// Every kernel path (scalar, AVX2 + FMA, AVX-512F, those this CPU has)
+/// returns the same bits for the forward pass and the probe update, on every
+/// golden head and on batch sizes off the kernels' block sizes.
+#[test]
+fn every_kernel_path_gives_identical_bits() {
+    use outcome_head::{Gaussian, Isa, Outcome, TtaConfig};
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for case in common::CASES {
+        let base = Head::load(common::golden(case)).unwrap();
+        let d = base.latent_dim();
+        let reference = base.with_isa(Isa::Scalar).unwrap();
+        for isa in Isa::ALL.into_iter().filter(|i| i.supported()) {
+            let head = base.with_isa(isa).unwrap();
+            assert_eq!(head.isa(), isa);
+            for (k, n_a) in [(1, 1), (3, 5), (13, 7), (32, 8)] {
+                let z: Vec<f32> = (0..k * d).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.02).collect();
+                let a: Vec<f32> = (0..n_a * 7).map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.01).collect();
+                let want = reference.forward_vec(&z, k, &a, n_a).unwrap();
+                let got = head.forward_vec(&z, k, &a, n_a).unwrap();
+                assert_eq!(bits(&got), bits(&want), "{case} {} k {k} n_a {n_a}", isa.name());
+            }
+            let prior = Gaussian { mu: vec![0.1; d], logvar: vec![-1.5; d] };
+            let y = Outcome { success: false, margin: 0.02, slip: 0.01 };
+            let cfg = TtaConfig::default();
+            let want = reference.assimilate_probe(&prior, &[0.1; 7], y, &cfg, 3, 4).unwrap();
+            let got = head.assimilate_probe(&prior, &[0.1; 7], y, &cfg, 3, 4).unwrap();
+            assert_eq!(bits(&got.posterior.mu), bits(&want.posterior.mu), "{case} {}", isa.name());
+            assert_eq!(bits(&got.posterior.logvar), bits(&want.posterior.logvar), "{case} {}", isa.name());
+            assert_eq!(got.losses, want.losses, "{case} {}", isa.name());
+        }
+    }
+}
