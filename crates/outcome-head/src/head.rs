@@ -91,11 +91,6 @@ impl Dense {
         }
     }
 
-    /// `y = x W^T` without the bias, for `rows` row-major inputs.
-    pub(crate) fn apply_linear(&self, x: &[f32], rows: usize, y: &mut [f32]) {
-        matmul(x, rows, &self.fwd, y, &mut |_| {});
-    }
-
     /// Reverse mode: `g_x = g_y W` for `rows` row-major output gradients.
     pub(crate) fn backward(&self, g_y: &[f32], rows: usize, g_x: &mut [f32]) {
         matmul(g_y, rows, &self.bwd, g_x, &mut |_| {});

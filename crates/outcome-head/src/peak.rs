@@ -3,9 +3,9 @@
 //!
 //! The peak is measured, not computed from a nominal clock (turbo makes the
 //! nominal figure wrong): a register-resident loop of 12 independent
-//! accumulators, each a vector fused multiply-add per iteration (AVX-512 when
-//! the CPU reports it, else AVX2 + FMA), so that no load, store or dependency
-//! limits it. Flops = iterations x 12 x lanes x 2. Best of 40 short timed runs.
+//! accumulators, each a vector fused multiply-add per iteration (512-bit for
+//! the AVX-512 path, 256-bit for the AVX2 path), so that no load, store or
+//! dependency limits it. Flops = iterations x 12 x lanes x 2. Best of 40 short timed runs.
 //! [`fma_peak_gflops_for`] measures the peak of one kernel path
 //! ([`crate::gemm::Isa`]), the denominator for a head run on that path.
 
@@ -14,11 +14,14 @@ use std::time::Instant;
 use crate::gemm::Isa;
 
 /// Measured f32 FMA throughput of one core in GFLOP/s, and the vector width
-/// (lanes) used, with the widest vectors the CPU reports (AVX-512F, else
-/// AVX2 + FMA); `None` on CPUs without AVX2 + FMA.
+/// (lanes) used, with the vectors of the process's default kernel path
+/// ([`crate::gemm::isa`]: the widest the CPU reports, AVX-512F else AVX2 +
+/// FMA, unless `OB_ISA` forces one; the widest if `OB_ISA` is invalid):
+/// the denominator for a head loaded in this process. `None` on the scalar
+/// path.
 pub fn fma_peak_gflops() -> Option<(f64, usize)> {
-    let widest = Isa::widest();
-    fma_peak_gflops_for(widest).map(|g| (g, widest.lanes()))
+    let isa = crate::gemm::isa().unwrap_or_else(|_| Isa::widest());
+    fma_peak_gflops_for(isa).map(|g| (g, isa.lanes()))
 }
 
 /// Measured f32 FMA throughput of one core in GFLOP/s with the vectors of
