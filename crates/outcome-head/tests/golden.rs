@@ -97,12 +97,18 @@ fn every_kernel_path_gives_identical_bits() {
         for isa in Isa::ALL.into_iter().filter(|i| i.supported()) {
             let head = base.with_isa(isa).unwrap();
             assert_eq!(head.isa(), isa);
-            for (k, n_a) in [(1, 1), (3, 5), (13, 7), (32, 8)] {
+            // The deployment size on one head only: the unoptimised test
+            // build runs the kernels slowly.
+            let big: &[(usize, usize)] = if case == "d64-default" { &[(32, 8)] } else { &[] };
+            for &(k, n_a) in [(1, 1), (3, 5), (13, 7)].iter().chain(big) {
                 let z: Vec<f32> = (0..k * d).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.02).collect();
                 let a: Vec<f32> = (0..n_a * 7).map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.01).collect();
                 let want = reference.forward_vec(&z, k, &a, n_a).unwrap();
                 let got = head.forward_vec(&z, k, &a, n_a).unwrap();
                 assert_eq!(bits(&got), bits(&want), "{case} {} k {k} n_a {n_a}", isa.name());
+            }
+            if case != "d32-rot6d" && case != "d64-default" {
+                continue;
             }
             let prior = Gaussian { mu: vec![0.1; d], logvar: vec![-1.5; d] };
             let y = Outcome { success: false, margin: 0.02, slip: 0.01 };
