@@ -146,7 +146,10 @@ pub fn isa() -> Result<Isa> {
     static SELECTED: OnceLock<std::result::Result<Isa, String>> = OnceLock::new();
     let sel = SELECTED.get_or_init(|| {
         let value = std::env::var(ISA_ENV).ok();
-        Isa::select(value.as_deref()).map_err(|e| e.to_string())
+        Isa::select(value.as_deref()).map_err(|e| match e {
+            Error::InvalidArgument { message, .. } => message,
+            other => other.to_string(),
+        })
     });
     sel.clone().map_err(|message| Error::InvalidArgument { name: ISA_ENV, message })
 }
@@ -666,7 +669,7 @@ mod tests {
         assert_eq!(Isa::select(None).unwrap(), Isa::widest());
         assert_eq!(Isa::select(Some("scalar")).unwrap(), Isa::Scalar);
         let err = Isa::select(Some("sse9")).unwrap_err().to_string();
-        assert!(err.contains("OB_ISA") && err.contains("sse9"), "{err}");
+        assert_eq!(err, "argument `OB_ISA`: unknown value \"sse9\"; expected scalar, avx2 or avx512");
         for isa in Isa::ALL {
             assert_eq!(Isa::from_name(isa.name()), Some(isa));
             match Isa::select(Some(isa.name())) {
