@@ -12,9 +12,11 @@ Prints one JSON line:
 - ``ratio``: rust_ms / torch_ms;
 - ``gflops``: the Rust forward's arithmetic (2 flops per multiply-add of every
   layer, ``Head.flops``) over ``rust_ms``;
-- ``peak_fraction``: gflops over the measured single-core f32 FMA peak
-  (``outcome_bottleneck.fma_peak_gflops``: a register-resident loop of 12
-  independent vector FMAs, AVX-512 where present, else AVX2; best of 5 runs),
+- ``isa``: the kernel path the Rust head ran (``avx512``, ``avx2``; the
+  process default, which ``OB_ISA`` forces), named by the lanes of the peak;
+- ``peak_fraction``: gflops over the measured single-core f32 FMA peak of
+  that path (``outcome_bottleneck.fma_peak_gflops``: a register-resident loop
+  of 12 independent vector FMAs; best of 40 short runs),
   reported as ``peak_gflops`` with its ``peak_lanes``; measured before and
   after the timed runs, the larger kept. On a loaded machine both figures
   move: compare ``ratio`` (interleaved, so load hits both sides alike);
@@ -96,6 +98,7 @@ def main() -> int:
                 "n_a": N_A,
                 "d": rust.latent_dim,
                 "threads": 1,
+                "isa": {16: "avx512", 8: "avx2"}.get(lanes, "scalar"),
                 "torch_ms": round(torch_ms, 4),
                 "rust_ms": round(rust_ms, 4),
                 "ratio": round(rust_ms / torch_ms, 4),

@@ -10,7 +10,9 @@
 //! node's own receive-to-publish and receive-to-logged times come from the
 //! serving loop. Sensing: one probe update (`probe_update_us`, the `[probe]`
 //! settings, k steps) and alpha_omega over all viewpoints (`acquisition_us`),
-//! medians over `n` synthetic latents. Speed is only printed, never asserted.
+//! medians over `n` synthetic latents. The head alone (`head`, 1 thread): the
+//! kernel path (`isa`), its GFLOP/s, the measured FMA peak of that path and
+//! the fraction reached. Speed is only printed, never asserted.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -238,6 +240,36 @@ fn sensing(bundle: &Bundle, cfg: &NodeConfig, n: usize) -> Result<Value> {
     }))
 }
 
+/// The head alone at K x N_a on one thread: the kernel path it ran (`isa`),
+/// the best and median of `n` forwards, the GFLOP/s of the best, the
+/// measured FMA peak of that path and the fraction reached.
+fn head_speed(bundle: &Bundle, k: usize, n_a: usize, n: usize) -> Result<Value> {
+    let head = &bundle.head;
+    let d = head.latent_dim();
+    let z: Vec<f32> = (0..k * d).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.02).collect();
+    let actions: Vec<f32> = (0..n_a * 7).map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.01).collect();
+    let mut out = vec![0.0_f32; k * n_a * outcome_head::N_OUTPUTS];
+    let mut scratch = outcome_head::Scratch::default();
+    let mut ns = Vec::with_capacity(n.max(1));
+    for _ in 0..n.max(1) + 10 {
+        let t0 = Instant::now();
+        head.forward(&z, k, &actions, n_a, &mut out, &mut scratch)?;
+        ns.push(t0.elapsed().as_nanos() as u64);
+    }
+    let best_s = ns[10..].iter().copied().min().unwrap_or(1).max(1) as f64 * 1e-9;
+    let gflops = head.flops(k, n_a) / best_s / 1e9;
+    let peak = outcome_head::peak::fma_peak_gflops_for(head.isa());
+    Ok(json!({
+        "isa": head.isa().name(),
+        "threads": 1,
+        "latency": latency_summary(&ns[10..]),
+        "best_us": best_s * 1e6,
+        "gflops": gflops,
+        "peak_gflops": peak,
+        "peak_fraction": peak.map(|p| gflops / p),
+    }))
+}
+
 /// Runs the benchmark and returns its JSON report.
 ///
 /// # Errors
@@ -257,6 +289,7 @@ pub fn bench(bundle: &Bundle, base: &NodeConfig, opts: &BenchOptions) -> Result<
     let in_proc = in_process(bundle, &cfg, opts, &in_proc_log)?;
     let _ = std::fs::remove_file(&in_proc_log);
     let sense = sensing(bundle, &cfg, opts.n)?;
+    let head = head_speed(bundle, opts.k, opts.n_a, opts.n.max(200))?;
     let ipc = if opts.ipc_n > 0 { over_ipc(bundle, &cfg, opts)? } else { Value::Null };
     let _ = std::fs::remove_file(&cfg.node.log);
     Ok(json!({
@@ -275,5 +308,9 @@ pub fn bench(bundle: &Bundle, base: &NodeConfig, opts: &BenchOptions) -> Result<
         "probe_update_us": sense.pointer("/probe_update/latency/p50_us"),
         "acquisition_us": sense.pointer("/acquisition/latency/p50_us"),
         "sensing": sense,
+        "isa": head["isa"],
+        "head_peak_gflops": head["peak_gflops"],
+        "head_peak_fraction": head["peak_fraction"],
+        "head": head,
     }))
 }
