@@ -15,10 +15,9 @@ fn fixture() -> PathBuf {
 }
 
 /// Kernel paths to force through `OB_ISA` (crates/outcome-head), each run
-/// only where the CPU has it. `None` is the default dispatch. Extend this
-/// list with `Some("scalar"), Some("avx2"), Some("avx512")` once the head's
-/// kernels read `OB_ISA`.
-const ISAS: &[Option<&str>] = &[None];
+/// only where the CPU has it. `None` is the default dispatch; the kernels
+/// give the same bits on every path (crates/outcome-head/src/gemm.rs).
+const ISAS: &[Option<&str>] = &[None, Some("scalar"), Some("avx2"), Some("avx512")];
 
 fn cpu_has(isa: &str) -> bool {
     #[cfg(target_arch = "x86_64")]
