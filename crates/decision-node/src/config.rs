@@ -78,7 +78,9 @@ pub struct NodeSection {
     /// Node seed: decision `seq` draws its samples from ChaCha20 (seed, seq).
     pub seed: u64,
     /// Threads that score one decision: its K samples are split into
-    /// `threads` contiguous blocks (results do not depend on it).
+    /// `threads` contiguous blocks, one on the decision thread and one on
+    /// each of `threads - 1` workers started once per engine (results do not
+    /// depend on it).
     pub threads: usize,
     /// Busy-poll instead of sleeping on the WaitSet (trades a core for latency).
     pub spin: bool,

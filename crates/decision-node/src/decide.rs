@@ -42,6 +42,7 @@ use crate::msg::{
     ACTION_DIM, DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_REENCODED, LATENT_FLAG_SENSE_RESPONSE,
     LatentMsg, MAX_CAND, RejectCode, Verdict, bytes_of,
 };
+use crate::pool::{Pool, SharedPool};
 use crate::record::{
     AciRecord, DecisionRecord, DecisionTiming, J32, J64, LatentUsedRecord, ProbeRecord, RejectRecord, RngRecord, hex,
     j32s,
@@ -188,6 +189,8 @@ pub struct Engine {
     scene_order: VecDeque<u64>,
     probe_order: VecDeque<(u64, u64)>,
     counts: Counts,
+    /// The `node.threads - 1` scoring workers, started once (shared by clones).
+    pool: SharedPool,
 }
 
 fn first_non_finite(v: &[f32]) -> Option<usize> {
@@ -229,6 +232,7 @@ impl Engine {
             field: "aci".into(),
             reason: e.to_string(),
         })?;
+        let cfg_threads = cfg.node.threads.clamp(1, cfg.decision.k.max(1));
         Ok(Self {
             cfg,
             head: bundle.head.clone(),
@@ -243,6 +247,7 @@ impl Engine {
             scene_order: VecDeque::new(),
             probe_order: VecDeque::new(),
             counts: Counts::default(),
+            pool: SharedPool::new(Pool::new(cfg_threads.saturating_sub(1))),
         })
     }
 
@@ -380,8 +385,9 @@ impl Engine {
     /// s and v of `cand` (row-major n x 7) on `latent`: K samples from the
     /// ChaCha20 stream (node seed, `stream`) on this thread, the K x n head
     /// rows on `node.threads` threads (the samples split into contiguous
-    /// blocks of ceil(K / threads), block i on thread i, each writing its own
-    /// rows), then s and v reduced over the samples in sample order after the
+    /// blocks of ceil(K / threads), block 0 on this thread and block i on
+    /// the engine's persistent worker i - 1 ([`crate::pool`]), each writing
+    /// its own rows), then s and v reduced over the samples in sample order after the
     /// join (`outcome_head::success_moments`). Each head row depends on its
     /// sample and candidate only, so the result is the same for every
     /// thread count (and the same as `Head::mixture_into`).
@@ -400,23 +406,22 @@ impl Engine {
         } else {
             let per = k.div_ceil(threads);
             let head = &self.head;
-            let mut blocks =
-                mix.z.chunks(per * d).zip(mix.outputs.chunks_mut(per * n_a * N_OUTPUTS)).zip(&mut ws.scratch);
-            let first = blocks.next();
-            let results = std::thread::scope(|scope| {
-                let handles: Vec<_> = blocks
-                    .map(|((z, out), sc)| scope.spawn(move || head.forward(z, z.len() / d, cand, n_a, out, sc)))
-                    .collect();
-                let mut results = Vec::with_capacity(threads);
-                if let Some(((z, out), sc)) = first {
-                    results.push(head.forward(z, z.len() / d, cand, n_a, out, sc));
-                }
-                for h in handles {
-                    // A panic in a scoring thread is a bug; re-raise it here.
-                    results.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
-                }
-                results
-            });
+            let blocks = k.div_ceil(per);
+            let mut results: Vec<outcome_head::Result<()>> = (0..blocks).map(|_| Ok(())).collect();
+            let mut tasks: Vec<_> = mix
+                .z
+                .chunks(per * d)
+                .zip(mix.outputs.chunks_mut(per * n_a * N_OUTPUTS))
+                .zip(&mut ws.scratch)
+                .zip(&mut results)
+                .map(|(((z, out), sc), res)| move || *res = head.forward(z, z.len() / d, cand, n_a, out, sc))
+                .collect();
+            let mut dyns: Vec<&mut (dyn FnMut() + Send)> =
+                tasks.iter_mut().map(|t| t as &mut (dyn FnMut() + Send)).collect();
+            // Block 0 on this thread, block i on the engine's worker i - 1.
+            self.pool.run(&mut dyns);
+            drop(dyns);
+            drop(tasks);
             // The first error in block order.
             results.into_iter().collect::<outcome_head::Result<Vec<()>>>()?;
         }

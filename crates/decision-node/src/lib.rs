@@ -12,6 +12,7 @@ pub mod ipc;
 pub mod log;
 pub mod logger;
 pub mod msg;
+pub mod pool;
 pub mod record;
 pub mod replay;
 pub mod rng;
