@@ -70,6 +70,10 @@ def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
         )
     )
     assert got["tau_u"] > 0 and got["views"] == 1 and got["scenes"] >= 1
+    # Recorded in the bundle too (decision.tau_u = "bundle" takes it), listed in the manifest.
+    record = json.loads((bundle / "sensing.json").read_text())
+    assert record["tau_u"] == got["tau_u"] and record["quantile"] == 0.5 and record["fold"] == "cal"
+    assert "sensing.json" in json.loads((bundle / "manifest.json").read_text())["files"]
     base = (ROOT / "configs" / "node.toml").read_text().splitlines()
     copy = node_cfg.read_text().splitlines()
     changed = [(a, b) for a, b in zip(base, copy, strict=True) if a != b]

@@ -4,7 +4,9 @@
 //! checked here when the manifest lists it. The optional acquisition files
 //! (`acquisition.json` + `acquisition.safetensors`, docs/sensing.md) are
 //! loaded by `outcome_head::Acquisition` when present; without them sensing
-//! is disabled.
+//! is disabled. The optional `sensing.json` (`obtrain sense-threshold`)
+//! records the sense threshold tau_U a config with `decision.tau_u =
+//! "bundle"` takes.
 
 use std::path::{Path, PathBuf};
 
@@ -18,6 +20,58 @@ use crate::error::{Error, Result};
 /// File name of the calibration inside a bundle.
 pub const CALIBRATION: &str = "calibration.json";
 
+/// File name of the sense threshold inside a bundle (`obtrain sense-threshold`).
+pub const SENSING: &str = "sensing.json";
+
+/// The bundle's `sensing.json`: the sense threshold tau_U derived from a
+/// calibration fold (a quantile of U there), which a node config with
+/// `decision.tau_u = "bundle"` takes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sensing {
+    /// The threshold (finite, >= 0).
+    pub tau_u: f64,
+    /// The whole record (quantile, fold, K, seed, views, dataset hash, ...).
+    pub record: serde_json::Value,
+    /// sha256 of the file.
+    pub sha256: String,
+}
+
+impl Sensing {
+    /// Reads `dir/sensing.json` when present; its sha256 must match the
+    /// manifest's when the manifest lists it.
+    ///
+    /// # Errors
+    /// [`Error::Io`], or [`Error::BundleField`] for malformed JSON, a missing
+    /// or bad `tau_u`, or a hash that differs from the manifest's.
+    pub fn load_optional(dir: &Path, manifest: &serde_json::Value) -> Result<Option<Self>> {
+        let path = dir.join(SENSING);
+        if !path.is_file() {
+            return Ok(None);
+        }
+        let bytes = std::fs::read(&path).map_err(|source| Error::Io { file: path.clone(), source })?;
+        let sha256 = sha256_hex(&bytes);
+        if let Some(expected) = manifest.pointer("/files/sensing.json").and_then(|v| v.as_str())
+            && expected != sha256
+        {
+            return Err(Error::BundleField {
+                file: dir.join(MANIFEST),
+                field: "files.sensing.json".into(),
+                reason: format!("sha256 {expected} does not match {} ({sha256})", path.display()),
+            });
+        }
+        let bad = |field: &str, reason: String| Error::BundleField { file: path.clone(), field: field.into(), reason };
+        let record: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| bad("(root)", e.to_string()))?;
+        let tau_u = match record.get("tau_u") {
+            None => return Err(bad("tau_u", "missing".into())),
+            Some(v) => v.as_f64().ok_or_else(|| bad("tau_u", format!("{v} is not a number")))?,
+        };
+        if !(tau_u.is_finite() && tau_u >= 0.0) {
+            return Err(bad("tau_u", format!("{tau_u} must be finite and >= 0")));
+        }
+        Ok(Some(Self { tau_u, record, sha256 }))
+    }
+}
+
 /// A loaded bundle.
 #[derive(Debug, Clone)]
 pub struct Bundle {
@@ -29,6 +83,8 @@ pub struct Bundle {
     pub calibration: Calibration,
     /// The acquisition regressor alpha_omega, when the bundle has one.
     pub acquisition: Option<Acquisition>,
+    /// The recorded sense threshold (`sensing.json`), when the bundle has one.
+    pub sensing: Option<Sensing>,
     /// `manifest.json` as parsed JSON.
     pub manifest: serde_json::Value,
     /// sha256 of `manifest.json` (identifies the bundle in the log).
@@ -78,11 +134,13 @@ impl Bundle {
         }
         let calibration = Calibration::read_json(&cal_path)?;
         let acquisition = Acquisition::load_optional(&dir).map_err(Error::Acquisition)?;
+        let sensing = Sensing::load_optional(&dir, &manifest)?;
         Ok(Self {
             dir,
             head,
             calibration,
             acquisition,
+            sensing,
             manifest,
             manifest_sha256: sha256_hex(&manifest_bytes),
             calibration_sha256,

@@ -128,8 +128,11 @@ pub struct DecisionSection {
     pub n_a: usize,
     /// Risk aversion lambda of Eq. selection (>= 0).
     pub lambda: f64,
-    /// Ambiguity threshold tau_U of Eq. trigger (>= 0).
-    pub tau_u: f64,
+    /// Ambiguity threshold tau_U of Eq. trigger: a number (>= 0), or
+    /// `"bundle"`: the `tau_u` of the bundle's `sensing.json` (written by
+    /// `obtrain sense-threshold`), resolved when the engine is built
+    /// ([`NodeConfig::resolve`]); the `/ob/config` record has the number.
+    pub tau_u: TauU,
     /// Sense verdicts allowed per scene (B_sense).
     pub sense_budget: u32,
     /// Number of viewpoints of the camera ring a sense verdict picks from.
@@ -146,12 +149,81 @@ impl Default for DecisionSection {
             k: 32,
             n_a: 8,
             lambda: 0.5,
-            tau_u: 0.02,
+            tau_u: TauU::Value(0.02),
             sense_budget: 1,
             n_viewpoints: 8,
             logvar_min: -20.0,
             logvar_max: 8.0,
         }
+    }
+}
+
+/// `decision.tau_u`: a number, or the string `"bundle"` (the bundle's
+/// `sensing.json`, [`crate::bundle::SENSING`]). Serialised as the number or
+/// the string.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TauU {
+    /// This threshold.
+    Value(f64),
+    /// The threshold recorded in the bundle (unresolved until
+    /// [`NodeConfig::resolve`]).
+    Bundle,
+}
+
+impl TauU {
+    /// The number, once resolved.
+    pub fn value(self) -> Option<f64> {
+        match self {
+            Self::Value(t) => Some(t),
+            Self::Bundle => None,
+        }
+    }
+}
+
+impl From<f64> for TauU {
+    fn from(t: f64) -> Self {
+        Self::Value(t)
+    }
+}
+
+impl Serialize for TauU {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            Self::Value(t) => ser.serialize_f64(*t),
+            Self::Bundle => ser.serialize_str(TAU_U_BUNDLE),
+        }
+    }
+}
+
+/// The spelling of [`TauU::Bundle`].
+pub const TAU_U_BUNDLE: &str = "bundle";
+
+impl<'de> Deserialize<'de> for TauU {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = TauU;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "a number or \"{TAU_U_BUNDLE}\"")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> std::result::Result<TauU, E> {
+                Ok(TauU::Value(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<TauU, E> {
+                Ok(TauU::Value(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<TauU, E> {
+                Ok(TauU::Value(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<TauU, E> {
+                if v == TAU_U_BUNDLE {
+                    Ok(TauU::Bundle)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(v), &self))
+                }
+            }
+        }
+        de.deserialize_any(V)
     }
 }
 
@@ -294,8 +366,10 @@ impl NodeConfig {
         if !(d.lambda.is_finite() && d.lambda >= 0.0) {
             return bad("decision.lambda", format!("{} must be finite and >= 0", d.lambda));
         }
-        if !(d.tau_u.is_finite() && d.tau_u >= 0.0) {
-            return bad("decision.tau_u", format!("{} must be finite and >= 0", d.tau_u));
+        if let TauU::Value(t) = d.tau_u
+            && !(t.is_finite() && t >= 0.0)
+        {
+            return bad("decision.tau_u", format!("{t} must be finite and >= 0 (or \"bundle\")"));
         }
         if d.n_viewpoints == 0 {
             return bad("decision.n_viewpoints", "must be positive".into());
@@ -348,6 +422,32 @@ impl NodeConfig {
             return bad("probe.trust_radius", format!("{} must be > 0 (inf disables it)", p.trust_radius));
         }
         Ok(())
+    }
+
+    /// Resolves what the config takes from the bundle: `decision.tau_u =
+    /// "bundle"` becomes the `tau_u` of the bundle's `sensing.json`. Returns
+    /// where the threshold came from (`"config"` or `"bundle"`).
+    ///
+    /// # Errors
+    /// [`Error::BundleField`] naming `sensing.json` and `decision.tau_u` when
+    /// the config asks for the bundle's threshold and the bundle has none.
+    pub fn resolve(&mut self, bundle: &crate::bundle::Bundle) -> Result<&'static str> {
+        if self.decision.tau_u != TauU::Bundle {
+            return Ok("config");
+        }
+        let Some(s) = &bundle.sensing else {
+            return Err(Error::BundleField {
+                file: bundle.dir.join(crate::bundle::SENSING),
+                field: "decision.tau_u".into(),
+                reason: format!(
+                    "the node config says decision.tau_u = \"{TAU_U_BUNDLE}\" and the bundle has no {} \
+                     (written by `obtrain sense-threshold`); give a number or add the file",
+                    crate::bundle::SENSING
+                ),
+            });
+        };
+        self.decision.tau_u = TauU::Value(s.tau_u);
+        Ok("bundle")
     }
 
     /// The config as TOML text.

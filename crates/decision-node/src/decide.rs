@@ -191,6 +191,8 @@ pub struct Engine {
     counts: Counts,
     /// The `node.threads - 1` scoring workers, started once (shared by clones).
     pool: SharedPool,
+    /// `decision.tau_u`, resolved.
+    tau_u: f64,
 }
 
 fn first_non_finite(v: &[f32]) -> Option<usize> {
@@ -203,8 +205,11 @@ impl Engine {
     /// # Errors
     /// [`Error::ConfigField`] when the ACI settings do not suit the calibration,
     /// [`Error::BundleField`] when the acquisition regressor's `n_viewpoints`
-    /// differs from `[decision].n_viewpoints`.
-    pub fn new(bundle: &Bundle, cfg: NodeConfig) -> Result<Self> {
+    /// differs from `[decision].n_viewpoints`, or when `decision.tau_u =
+    /// "bundle"` and the bundle has no `sensing.json` ([`NodeConfig::resolve`]).
+    pub fn new(bundle: &Bundle, mut cfg: NodeConfig) -> Result<Self> {
+        cfg.resolve(bundle)?;
+        let tau_u = cfg.decision.tau_u.value().unwrap_or(f64::INFINITY);
         if let Some(acq) = &bundle.acquisition
             && acq.n_viewpoints() != cfg.decision.n_viewpoints as usize
         {
@@ -248,6 +253,7 @@ impl Engine {
             probe_order: VecDeque::new(),
             counts: Counts::default(),
             pool: SharedPool::new(Pool::new(cfg_threads.saturating_sub(1))),
+            tau_u,
         })
     }
 
@@ -764,7 +770,7 @@ impl Engine {
         let mut alpha = Vec::new();
         let mut viewpoint = None;
         if let Some(acq) = &self.acquisition
-            && (u as f64) > self.cfg.decision.tau_u
+            && (u as f64) > self.tau_u
             && self.sense_left(m.scene_id) > 0
         {
             alpha = vec![0.0_f32; acq.n_viewpoints()];

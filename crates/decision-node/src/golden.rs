@@ -98,7 +98,7 @@ pub fn config(log: &Path) -> NodeConfig {
     cfg.node.flush_every = 64;
     cfg.decision.k = 8;
     cfg.decision.n_a = 6;
-    cfg.decision.tau_u = 0.02;
+    cfg.decision.tau_u = crate::config::TauU::Value(0.02);
     cfg.decision.n_viewpoints = N_VIEWPOINTS as u32;
     cfg.probe.steps = 3;
     cfg.probe.samples = 8;

@@ -174,7 +174,7 @@ pub fn harness_config(log: &Path) -> NodeConfig {
     cfg.node.seed = 7;
     cfg.decision.k = 4;
     cfg.decision.n_a = 4;
-    cfg.decision.tau_u = 0.012;
+    cfg.decision.tau_u = crate::config::TauU::Value(0.012);
     cfg.decision.sense_budget = 2;
     cfg.decision.n_viewpoints = N_VIEWPOINTS as u32;
     cfg.probe.steps = 2;
@@ -755,7 +755,7 @@ pub fn mcap_log(fx: &Fixture, data: &[u8]) {
     } else {
         let mut w = must(LogWriter::create(&path, 8), "log writer");
         if mode & 2 == 0 {
-            let cfg = crate::ipc::config_record(&fx.bundle, &fx.cfg);
+            let cfg = crate::ipc::config_record(&fx.bundle, &fx.cfg, "config");
             must(w.write(Channel::Config, &cfg), "config record");
         }
         while !inp.is_empty() {

@@ -291,8 +291,9 @@ struct Ports {
     decision_notifier: Notifier<ipc::Service>,
 }
 
-/// The `/ob/config` record.
-pub fn config_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
+/// The `/ob/config` record of a resolved config ([`NodeConfig::resolve`];
+/// `tau_u_source` is what it returned: `config` or `bundle`).
+pub fn config_record(bundle: &Bundle, cfg: &NodeConfig, tau_u_source: &str) -> serde_json::Value {
     let cal = &bundle.calibration;
     serde_json::json!({
         "format": "ob.log.v1",
@@ -308,14 +309,28 @@ pub fn config_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
             "latent_dim": bundle.head.latent_dim(),
             "head_parameters": bundle.head.n_parameters(),
         },
-        "sensing": sensing_record(bundle, cfg),
+        "sensing": sensing_record(bundle, cfg, tau_u_source),
         "message_types": crate::msg::layout(),
     })
 }
 
 /// The `sensing` part of the `/ob/config` record: whether sense verdicts can
 /// be issued (the bundle has acquisition files) and the regressor loaded.
-pub fn sensing_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
+pub fn sensing_record(bundle: &Bundle, cfg: &NodeConfig, tau_u_source: &str) -> serde_json::Value {
+    let mut rec = sensing_enabled_record(bundle, cfg);
+    // Where decision.tau_u came from, and the bundle's recorded threshold (null without sensing.json).
+    rec["tau_u"] = serde_json::json!({
+        "value": cfg.decision.tau_u.value(),
+        "source": tau_u_source,
+        "bundle_record": bundle.sensing.as_ref().map(|s| serde_json::json!({
+            "sha256": s.sha256,
+            "record": s.record,
+        })),
+    });
+    rec
+}
+
+fn sensing_enabled_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
     match &bundle.acquisition {
         Some(acq) => serde_json::json!({
             "enabled": true,

@@ -188,6 +188,8 @@ fn real_main() -> Result<ExitCode> {
             cfg.validate(&cfg_name)?;
             let bundle = Bundle::load(&bundle, calibration.as_deref())
                 .with_context(|| format!("refusing bundle {}", bundle.display()))?;
+            // `decision.tau_u = "bundle"` needs the bundle's sensing.json: refused before serving.
+            cfg.clone().resolve(&bundle).with_context(|| format!("refusing {}", cfg_name.display()))?;
             serve(&bundle, cfg, ServeOptions { stop: None, announce: true, collect_latencies: false })?;
             Ok(ExitCode::SUCCESS)
         }

@@ -58,9 +58,12 @@ impl Session {
     /// # Errors
     /// As [`Session::create`].
     pub fn create_with(bundle: &Bundle, cfg: NodeConfig, opts: LoggerOptions) -> Result<Self> {
-        let engine = Engine::new(bundle, cfg.clone())?;
+        let tau_u_source = cfg.clone().resolve(bundle)?;
+        let engine = Engine::new(bundle, cfg)?;
+        // The resolved config (`decision.tau_u` a number).
+        let cfg = engine.config();
         let mut log = LogWriter::create(&cfg.node.log, cfg.node.flush_every)?;
-        log.write(Channel::Config, &crate::ipc::config_record(bundle, &cfg))?;
+        log.write(Channel::Config, &crate::ipc::config_record(bundle, cfg, tau_u_source))?;
         log.flush()?;
         Ok(Self::with_sink(engine, Sink::Log(Logger::spawn(log, opts)?)))
     }

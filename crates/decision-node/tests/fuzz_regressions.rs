@@ -307,6 +307,7 @@ fn seeds(fx: &Fixture) -> Vec<(&'static str, String, Vec<u8>)> {
         b"[node]\nprefix = \"x\"\nbuffer = 16\n[decision]\nk = 2\nn_a = 3\ntau_u = 0.0\n[aci]\nprojection = [0.01, 0.5]\n[probe]\nsteps = 1\ntrust_radius = inf\n[rho]\nrotation = \"uniform\"\n".to_vec(),
     );
     add("node_toml", "bad-key", b"[decision]\ntau = 1\n".to_vec());
+    add("node_toml", "tau-u-bundle", b"[decision]\ntau_u = \"bundle\"\n".to_vec());
 
     // acquisition_json
     let acq = file(fx, "acquisition.json");

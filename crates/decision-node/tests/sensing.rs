@@ -51,7 +51,7 @@ fn probe_feedback(d: &DecisionMsg, success: u8) -> FeedbackMsg {
 
 fn no_sense_config(log: &Path) -> NodeConfig {
     let mut cfg = config(log, 1);
-    cfg.decision.tau_u = 1e9;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(1e9);
     cfg
 }
 
@@ -61,7 +61,7 @@ fn sense_verdict_names_the_argmax_viewpoint() {
     let acq = b.acquisition.clone().expect("bundle-tiny has acquisition files");
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = config(&dir.path().join("x.mcap"), 1);
-    cfg.decision.tau_u = 0.0;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(0.0);
     let mut engine = Engine::new(&b, cfg).unwrap();
     assert!(engine.sensing_enabled());
     let d = b.head.latent_dim();
@@ -87,7 +87,7 @@ fn sense_budget_is_per_scene_and_answers_need_an_outstanding_verdict() {
     let b = bundle();
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = config(&dir.path().join("x.mcap"), 1);
-    cfg.decision.tau_u = 0.0;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(0.0);
     cfg.decision.sense_budget = 1;
     let mut engine = Engine::new(&b, cfg).unwrap();
     let d = b.head.latent_dim();
@@ -144,7 +144,7 @@ fn sensing_is_disabled_without_acquisition_files_and_a_mismatch_is_refused() {
     assert!(b.acquisition.is_none());
     let log = dir.path().join("plain.mcap");
     let mut cfg = config(&log, 1);
-    cfg.decision.tau_u = 0.0;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(0.0);
     let mut session = Session::create(&b, cfg).unwrap();
     assert!(!session.engine.sensing_enabled());
     let d = b.head.latent_dim();
@@ -166,7 +166,7 @@ fn sensing_is_disabled_without_acquisition_files_and_a_mismatch_is_refused() {
 
     // With the files: enabled in /ob/config; a different n_viewpoints is refused.
     let full = bundle();
-    let record = decision_node::ipc::config_record(&full, &NodeConfig::default());
+    let record = decision_node::ipc::config_record(&full, &NodeConfig::default(), "config");
     assert_eq!(record["sensing"]["enabled"], true);
     assert_eq!(record["sensing"]["n_viewpoints"], 8);
     let mut cfg = NodeConfig::default();
@@ -188,7 +188,7 @@ fn rejects_8_9_108_are_logged_and_keep_the_node_serving() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("rejects.mcap");
     let mut cfg = config(&log, 1);
-    cfg.decision.tau_u = 1e9;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(1e9);
     let mut session = Session::create(&b, cfg).unwrap();
     let d = b.head.latent_dim();
     let mut published: Vec<DecisionMsg> = Vec::new();
@@ -369,7 +369,7 @@ fn probe_feedback_persists_the_rust_tta_posterior_for_the_next_decision() {
 /// rejects, through a session on `threads` threads; returns what it published.
 fn run_sensing_script(b: &Bundle, log: &Path, threads: usize) -> Vec<DecisionMsg> {
     let mut cfg = config(log, threads);
-    cfg.decision.tau_u = 0.0;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(0.0);
     cfg.decision.sense_budget = 1;
     let d = b.head.latent_dim();
     let mut session = Session::create(b, cfg).unwrap();
@@ -539,7 +539,7 @@ fn scene_state_and_stored_probes_are_bounded_by_decision_memory() {
     let mut ws = Workspace::default();
     // Sense state: the oldest of more than decision_memory scenes is forgotten.
     let mut cfg = config(&dir.path().join("x.mcap"), 1);
-    cfg.decision.tau_u = 0.0;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(0.0);
     cfg.node.decision_memory = 3;
     let mut engine = Engine::new(&b, cfg).unwrap();
     for scene in 0..5_u64 {

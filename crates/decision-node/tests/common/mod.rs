@@ -20,7 +20,7 @@ pub fn bundle() -> Bundle {
 pub fn config(log: &Path, threads: usize) -> NodeConfig {
     let mut cfg = NodeConfig::default();
     cfg.decision.k = 8;
-    cfg.decision.tau_u = 0.05;
+    cfg.decision.tau_u = decision_node::config::TauU::Value(0.05);
     cfg.node.seed = 42;
     cfg.node.threads = threads;
     cfg.node.log = log.to_path_buf();

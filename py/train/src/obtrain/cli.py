@@ -124,9 +124,11 @@ def _acquisition(args: argparse.Namespace) -> int:
 
 
 def _sense_threshold(args: argparse.Namespace) -> int:
-    from obtrain.sensing import node_config_with_tau_u, sense_threshold
+    from obtrain.sensing import SENSING_JSON, node_config_with_tau_u, sense_threshold, write_sensing_record
 
     result = sense_threshold(args.bundle, args.data, args.fold, args.quantile, args.k, args.seed, args.views)
+    write_sensing_record(args.bundle, result)
+    result["bundle_record"] = str(args.bundle / SENSING_JSON)
     if args.out is not None:
         if args.node_config is None:
             raise SystemExit("obtrain: error: --out needs --node-config (the node config to copy)")
@@ -232,7 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "sense-threshold",
-        help="a node tau_u the deployed ambiguity reaches: a quantile of U (first view) on a fold",
+        help="a node tau_u the deployed ambiguity reaches: a quantile of U (first view) on a fold, "
+        'recorded in the bundle\'s sensing.json (node config: tau_u = "bundle")',
     )
     p.add_argument("--bundle", type=Path, required=True)
     p.add_argument("--data", type=Path, required=True)

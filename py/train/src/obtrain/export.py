@@ -175,9 +175,10 @@ def export_bundle(run: Path, out_dir: Path) -> Path:
 
     model, config, ckpt = load_run(run)
     out_dir.mkdir(parents=True, exist_ok=True)
-    stale = out_dir / "calibration.json"
-    if stale.exists():  # a calibration of another model must not ride along
-        stale.unlink()
+    for name in ("calibration.json", "sensing.json"):
+        stale = out_dir / name
+        if stale.exists():  # a calibration or sense threshold of another model must not ride along
+            stale.unlink()
     chash = str(ckpt["config_hash"])
     write_head_files(model.head, out_dir, chash)
     export_encoder(

@@ -208,7 +208,8 @@ def sense_threshold(
 
     encoder = load_encoder(bundle)
     head = ob.Head.load(bundle)
-    f = load_dataset(data, (fold,)).folds[fold]
+    ds = load_dataset(data, (fold,))
+    f = ds.folds[fold]
     with torch.inference_mode():
         mu, lv = encode_fold(encoder, f, views=views)
     us = np.array(
@@ -219,6 +220,7 @@ def sense_threshold(
     )
     qs = (0.1, 0.25, 0.5, 0.75, 0.9)
     return {
+        "dataset_manifest_hash": ds.manifest_hash,
         "fold": fold,
         "scenes": int(f.n_scenes),
         "quantile": quantile,
@@ -228,6 +230,46 @@ def sense_threshold(
         "tau_u": float(np.quantile(us, quantile)),
         "u_quantiles": {str(q): float(np.quantile(us, q)) for q in qs},
     }
+
+
+#: The bundle file that records the sense threshold (``decision.tau_u = "bundle"`` in the node config).
+SENSING_JSON = "sensing.json"
+
+#: Its format tag.
+SENSING_FORMAT = "ob.sensing.v1"
+
+
+def write_sensing_record(bundle: Path, result: dict[str, Any]) -> dict[str, Any]:
+    """Records a :func:`sense_threshold` result in ``bundle/sensing.json`` (tau_u, quantile, fold,
+    scenes, K, seed, views, the dataset's manifest hash, the U quantiles and the bundle hash of the
+    head and encoder it was computed with) and refreshes ``manifest.json`` (its dataset hash kept, as
+    ``obtrain calibrate`` and ``obtrain acquisition`` do). A node whose config says
+    ``tau_u = "bundle"`` takes ``decision.tau_u`` from this file. Returns the record."""
+    import json
+
+    from obtrain.export import MANIFEST, bundle_hash, write_manifest
+
+    tau_u = float(result["tau_u"])
+    if not (np.isfinite(tau_u) and tau_u >= 0.0):
+        raise ValueError(f"tau_u must be finite and >= 0, got {tau_u}")
+    record = {
+        "format": SENSING_FORMAT,
+        "tau_u": tau_u,
+        "quantile": float(result["quantile"]),
+        "fold": str(result["fold"]),
+        "scenes": int(result["scenes"]),
+        "k": int(result["k"]),
+        "seed": int(result["seed"]),
+        "views": int(result["views"]),
+        "dataset_manifest_hash": result.get("dataset_manifest_hash"),
+        "u_quantiles": {str(q): float(u) for q, u in dict(result.get("u_quantiles", {})).items()},
+        "bundle_hash": bundle_hash(bundle),
+    }
+    (bundle / SENSING_JSON).write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    old = bundle / MANIFEST
+    dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
+    write_manifest(bundle, dataset_hash)
+    return record
 
 
 def node_config_with_tau_u(node_config: Path, tau_u: float) -> str:
