@@ -21,10 +21,11 @@ use iceoryx2::prelude::*;
 use serde_json::{Value, json};
 
 use crate::bundle::Bundle;
+use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::decide::{Engine, Workspace};
 use crate::error::{Error, Result};
-use crate::ipc::{Qos, ServeOptions, monotonic_ns, open_service, serve, service_name};
+use crate::ipc::{Qos, ServeOptions, open_service, serve, service_name};
 use crate::msg::{DecisionMsg, LatentMsg};
 use crate::replay::latency_summary;
 use crate::session::Session;

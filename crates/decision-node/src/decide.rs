@@ -48,6 +48,7 @@ use crate::record::{
     j32s,
 };
 use crate::rng::{RHO_KEY_TAG, sample_candidates};
+use crate::rule::{RuleInput, RuleOutcome, rule};
 
 /// Latent flags that make a latent a new prior for its scene.
 const NEW_PRIOR: u32 = LATENT_FLAG_REENCODED | LATENT_FLAG_SENSE_RESPONSE;
@@ -84,6 +85,15 @@ pub struct Scored {
     pub v: Vec<f32>,
     /// The latent s and v were computed on (`None` when rejected in validation).
     pub scored_on: Option<Gaussian>,
+}
+
+/// What a decided (not rejected) latent adds to its `/ob/decision` record.
+struct Decided<'a> {
+    scored: &'a Scored,
+    filtered: &'a [usize],
+    alpha: &'a [f32],
+    sense_response_to: Option<u64>,
+    latent_used: LatentUsedRecord,
 }
 
 /// What the engine answers to one latent.
@@ -621,6 +631,68 @@ impl Engine {
         Some((record, persisted))
     }
 
+    /// The `/ob/decision` record of one latent, the one place it is built:
+    /// from the published message, the verdict (with the reject code when
+    /// rejected), the filter level used, the RNG streams, and, for a decided
+    /// latent, what the decision computed. `sense_budget_left` is the
+    /// scene's after this decision.
+    #[allow(clippy::too_many_arguments)] // one record part each
+    fn decision_record(
+        &self,
+        m: &LatentMsg,
+        msg: &DecisionMsg,
+        verdict: Verdict,
+        reject: Option<RejectCode>,
+        filter: &Filter,
+        rng: RngRecord,
+        decided: Option<Decided<'_>>,
+    ) -> DecisionRecord {
+        let (candidates, cand, cand_s, cand_v, filtered, alpha, sense_response_to, latent_used) = match decided {
+            None => ("none", Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), None, None),
+            Some(d) => (
+                if d.scored.from_rho { "rho" } else { "message" },
+                if d.scored.from_rho { j32s(&d.scored.cand) } else { Vec::new() },
+                j32s(&d.scored.s),
+                j32s(&d.scored.v),
+                d.filtered.iter().map(|&j| j as u32).collect(),
+                j32s(d.alpha),
+                d.sense_response_to,
+                Some(d.latent_used),
+            ),
+        };
+        DecisionRecord {
+            seq: m.seq,
+            scene_id: m.scene_id,
+            stamp_ns: m.stamp_ns,
+            verdict: msg.verdict,
+            verdict_name: verdict.name().into(),
+            reject_code: msg.reject_code,
+            reject_name: reject.map(|c| c.name().into()),
+            action_index: msg.action_index,
+            viewpoint: msg.viewpoint,
+            n_filtered: msg.n_filtered,
+            n_cand: msg.n_cand,
+            action: j32s(&msg.action),
+            s: J32(msg.s),
+            v: J32(msg.v),
+            u: J32(msg.u),
+            q_hat: J64(filter.q_hat),
+            alpha_t: filter.alpha_t,
+            candidates: candidates.into(),
+            cand,
+            cand_s,
+            cand_v,
+            filtered,
+            sense_budget_left: self.sense_left(m.scene_id),
+            alpha,
+            sense_response_to,
+            latent_used,
+            rng,
+            payload: hex(bytes_of(msg)),
+            timing: DecisionTiming::default(),
+        }
+    }
+
     /// The verdict-3 answer to a latent.
     fn reject_latent(
         &mut self,
@@ -636,37 +708,7 @@ impl Engine {
         msg.n_cand = m.n_cand;
         self.counts.verdicts[Verdict::Rejected as usize] += 1;
         self.remember(&msg, Verdict::Rejected, filter.q_hat, filter.alpha_t, None);
-        let record = DecisionRecord {
-            seq: m.seq,
-            scene_id: m.scene_id,
-            stamp_ns: m.stamp_ns,
-            verdict: msg.verdict,
-            verdict_name: Verdict::Rejected.name().into(),
-            reject_code: msg.reject_code,
-            reject_name: Some(rej.code.name().into()),
-            action_index: -1,
-            viewpoint: -1,
-            n_filtered: 0,
-            n_cand: m.n_cand,
-            action: j32s(&msg.action),
-            s: J32(0.0),
-            v: J32(0.0),
-            u: J32(0.0),
-            q_hat: J64(filter.q_hat),
-            alpha_t: filter.alpha_t,
-            candidates: "none".into(),
-            cand: Vec::new(),
-            cand_s: Vec::new(),
-            cand_v: Vec::new(),
-            filtered: Vec::new(),
-            sense_budget_left: self.sense_left(m.scene_id),
-            alpha: Vec::new(),
-            sense_response_to: None,
-            latent_used: None,
-            rng,
-            payload: hex(bytes_of(&msg)),
-            timing: DecisionTiming::default(),
-        };
+        let record = self.decision_record(m, &msg, Verdict::Rejected, Some(rej.code), &filter, rng, None);
         let reject = self.reject_record("latent", m.seq, m.scene_id, rej);
         LatentOutcome { msg, record, reject: Some(reject), probe }
     }
@@ -751,27 +793,21 @@ impl Engine {
         }
 
         let n = scored.s.len();
-        let u = (scored.v.iter().map(|&x| x as f64).sum::<f64>() / n as f64) as f32;
-        let s64: Vec<f64> = scored.s.iter().map(|&x| x as f64).collect();
-        // s is a mean of sigmoids, finite and in [0, 1]: accepts_unchecked applies.
-        let filtered: Vec<usize> = (0..n).filter(|&j| filter.accepts_unchecked(s64[j])).collect();
-        let lambda = self.cfg.decision.lambda;
-        let utility = |j: usize| s64[j] - lambda * scored.v[j] as f64;
-        let argmax = |set: &mut dyn Iterator<Item = usize>| {
-            let mut best: Option<usize> = None;
-            for j in set {
-                if best.is_none_or(|b| utility(j) > utility(b)) {
-                    best = Some(j);
-                }
-            }
-            best
-        };
-        // Sense (Algorithm 2): b* = argmax_b alpha_omega on the latent used.
+        // Algorithm 2's rule (rule.rs): U, the filtered set, sense / abstain / act.
+        let RuleOutcome { verdict, chosen, reported, filtered, u } = rule(&RuleInput {
+            s: &scored.s,
+            v: &scored.v,
+            filter: &filter,
+            lambda: self.cfg.decision.lambda,
+            tau_u: self.tau_u,
+            sense_budget_left: self.sense_left(m.scene_id),
+            acquisition: self.acquisition.is_some(),
+        });
+        // Sense: b* = argmax_b alpha_omega on the latent used.
         let mut alpha = Vec::new();
         let mut viewpoint = None;
-        if let Some(acq) = &self.acquisition
-            && (u as f64) > self.tau_u
-            && self.sense_left(m.scene_id) > 0
+        if verdict == Verdict::Sense
+            && let Some(acq) = &self.acquisition
         {
             alpha = vec![0.0_f32; acq.n_viewpoints()];
             let best = acq
@@ -786,14 +822,6 @@ impl Engine {
                 }
             }
         }
-        let (verdict, chosen) = if viewpoint.is_some() {
-            (Verdict::Sense, None)
-        } else if filtered.is_empty() {
-            (Verdict::Abstain, None)
-        } else {
-            (Verdict::Act, argmax(&mut filtered.iter().copied()))
-        };
-        let reported = chosen.or_else(|| argmax(&mut (0..n)));
         if let Some(b) = viewpoint {
             self.use_sense(m.scene_id, m.seq);
             msg.viewpoint = b as i32;
@@ -819,37 +847,8 @@ impl Engine {
         };
         let keep = (verdict == Verdict::Act).then_some((latent, carried));
         self.remember(&msg, verdict, filter.q_hat, filter.alpha_t, keep);
-        let record = DecisionRecord {
-            seq: m.seq,
-            scene_id: m.scene_id,
-            stamp_ns: m.stamp_ns,
-            verdict: msg.verdict,
-            verdict_name: verdict.name().into(),
-            reject_code: 0,
-            reject_name: None,
-            action_index: msg.action_index,
-            viewpoint: msg.viewpoint,
-            n_filtered: msg.n_filtered,
-            n_cand: msg.n_cand,
-            action: j32s(&msg.action),
-            s: J32(msg.s),
-            v: J32(msg.v),
-            u: J32(u),
-            q_hat: J64(filter.q_hat),
-            alpha_t: filter.alpha_t,
-            candidates: if scored.from_rho { "rho" } else { "message" }.into(),
-            cand: if scored.from_rho { j32s(&scored.cand) } else { Vec::new() },
-            cand_s: j32s(&scored.s),
-            cand_v: j32s(&scored.v),
-            filtered: filtered.iter().map(|&j| j as u32).collect(),
-            sense_budget_left: self.sense_left(m.scene_id),
-            alpha: j32s(&alpha),
-            sense_response_to,
-            latent_used: Some(latent_used),
-            rng,
-            payload: hex(bytes_of(&msg)),
-            timing: DecisionTiming::default(),
-        };
+        let decided = Decided { scored: &scored, filtered: &filtered, alpha: &alpha, sense_response_to, latent_used };
+        let record = self.decision_record(m, &msg, verdict, None, &filter, rng, Some(decided));
         LatentOutcome { msg, record, reject: None, probe }
     }
 

@@ -22,10 +22,10 @@
 use std::path::Path;
 
 use crate::bundle::{Bundle, CALIBRATION};
+use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::error::{Error, Result};
 use crate::harness::{manifest, safetensors, weights, write_bundle};
-use crate::ipc::monotonic_ns;
 use crate::msg::{
     DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_REENCODED, LATENT_FLAG_SENSE_RESPONSE, LatentMsg,
     Verdict,

@@ -755,7 +755,7 @@ pub fn mcap_log(fx: &Fixture, data: &[u8]) {
     } else {
         let mut w = must(LogWriter::create(&path, 8), "log writer");
         if mode & 2 == 0 {
-            let cfg = crate::ipc::config_record(&fx.bundle, &fx.cfg, "config");
+            let cfg = crate::record::config_record(&fx.bundle, &fx.cfg, "config");
             must(w.write(Channel::Config, &cfg), "config record");
         }
         while !inp.is_empty() {

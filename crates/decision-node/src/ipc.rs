@@ -35,6 +35,7 @@ use iceoryx2::waitset::WaitSetRunResult;
 use serde::Serialize;
 
 use crate::bundle::Bundle;
+use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::decide::Counts;
 use crate::error::{Error, Result};
@@ -81,16 +82,6 @@ impl Qos {
 /// `ob/<prefix>/<leaf>`.
 pub fn service_name(prefix: &str, leaf: &str) -> String {
     format!("ob/{prefix}/{leaf}")
-}
-
-/// CLOCK_MONOTONIC in nanoseconds (the clock of every `stamp_ns`).
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes into the valid timespec it is given.
-    unsafe {
-        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 fn ipc_err(what: &str, e: impl std::fmt::Debug) -> Error {
@@ -289,73 +280,6 @@ struct Ports {
     feedback_listener: Listener<ipc::Service>,
     decision_pub: Publisher<ipc::Service, DecisionMsg, ()>,
     decision_notifier: Notifier<ipc::Service>,
-}
-
-/// The `/ob/config` record of a resolved config ([`NodeConfig::resolve`];
-/// `tau_u_source` is what it returned: `config` or `bundle`).
-pub fn config_record(bundle: &Bundle, cfg: &NodeConfig, tau_u_source: &str) -> serde_json::Value {
-    let cal = &bundle.calibration;
-    serde_json::json!({
-        "format": "ob.log.v1",
-        "node_version": env!("CARGO_PKG_VERSION"),
-        "seed": cfg.node.seed,
-        "config": serde_json::to_value(cfg).unwrap_or(serde_json::Value::Null),
-        "bundle": {
-            "dir": bundle.dir.display().to_string(),
-            "manifest": bundle.manifest,
-            "manifest_sha256": bundle.manifest_sha256,
-            "calibration_sha256": bundle.calibration_sha256,
-            "calibration": {"alpha": cal.alpha(), "protocol": cal.protocol().as_str(), "n": cal.n(), "bundle_hash": cal.bundle_hash()},
-            "latent_dim": bundle.head.latent_dim(),
-            "head_parameters": bundle.head.n_parameters(),
-        },
-        "sensing": sensing_record(bundle, cfg, tau_u_source),
-        "message_types": crate::msg::layout(),
-    })
-}
-
-/// The `sensing` part of the `/ob/config` record: whether sense verdicts can
-/// be issued (the bundle has acquisition files) and the regressor loaded.
-pub fn sensing_record(bundle: &Bundle, cfg: &NodeConfig, tau_u_source: &str) -> serde_json::Value {
-    let mut rec = sensing_enabled_record(bundle, cfg);
-    // Where decision.tau_u came from, and the bundle's recorded threshold (null without sensing.json).
-    rec["tau_u"] = serde_json::json!({
-        "value": cfg.decision.tau_u.value(),
-        "source": tau_u_source,
-        "bundle_record": bundle.sensing.as_ref().map(|s| serde_json::json!({
-            "sha256": s.sha256,
-            "record": s.record,
-        })),
-    });
-    rec
-}
-
-fn sensing_enabled_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
-    match &bundle.acquisition {
-        Some(acq) => serde_json::json!({
-            "enabled": true,
-            "reason": "bundle has acquisition.json + acquisition.safetensors",
-            "n_viewpoints": acq.n_viewpoints(),
-            "acquisition": {
-                "latent_dim": acq.latent_dim(),
-                "hidden": acq.spec().hidden,
-                "config_hash": acq.spec().config_hash,
-                "parameters": acq.n_parameters(),
-                "sha256": {
-                    "acquisition.json": bundle.manifest.pointer("/files/acquisition.json"),
-                    "acquisition.safetensors": bundle.manifest.pointer("/files/acquisition.safetensors"),
-                },
-            },
-            "probe_enabled": cfg.probe.enabled,
-        }),
-        None => serde_json::json!({
-            "enabled": false,
-            "reason": "the bundle has no acquisition files: no sense verdict is issued",
-            "n_viewpoints": cfg.decision.n_viewpoints,
-            "acquisition": null,
-            "probe_enabled": cfg.probe.enabled,
-        }),
-    }
 }
 
 /// Runs the node until SIGTERM/SIGINT (or the stop flag), then finishes the log.

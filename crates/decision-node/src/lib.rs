@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod bundle;
+pub mod clock;
 pub mod config;
 pub mod decide;
 pub mod error;
@@ -16,6 +17,7 @@ pub mod pool;
 pub mod record;
 pub mod replay;
 pub mod rng;
+pub mod rule;
 pub mod session;
 pub mod soak;
 

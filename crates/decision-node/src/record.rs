@@ -1,4 +1,5 @@
-//! The JSON records of the MCAP log (docs/decision-node.md, "The log"), one struct per channel.
+//! The JSON records of the MCAP log (docs/decision-node.md, "The log"), one struct per channel,
+//! and the `/ob/config` record ([`config_record`]).
 //!
 //! Floats: an `f32` is written as the shortest decimal that reads back to the
 //! same `f32` (serde_json's `f32` formatting), an `f64` as the shortest decimal
@@ -9,6 +10,8 @@
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+use crate::bundle::Bundle;
+use crate::config::NodeConfig;
 use crate::msg::{ACTION_DIM, FeedbackMsg, LatentMsg, MAX_CAND, MAX_LATENT_DIM};
 
 /// An `f32` in the log's JSON spelling.
@@ -431,6 +434,73 @@ pub fn unhex(s: &str) -> Option<Vec<u8>> {
         return None;
     }
     (0..s.len()).step_by(2).map(|i| u8::from_str_radix(s.get(i..i + 2)?, 16).ok()).collect()
+}
+
+/// The `/ob/config` record of a resolved config ([`crate::config::NodeConfig::resolve`];
+/// `tau_u_source` is what it returned: `config` or `bundle`).
+pub fn config_record(bundle: &Bundle, cfg: &NodeConfig, tau_u_source: &str) -> serde_json::Value {
+    let cal = &bundle.calibration;
+    serde_json::json!({
+        "format": "ob.log.v1",
+        "node_version": env!("CARGO_PKG_VERSION"),
+        "seed": cfg.node.seed,
+        "config": serde_json::to_value(cfg).unwrap_or(serde_json::Value::Null),
+        "bundle": {
+            "dir": bundle.dir.display().to_string(),
+            "manifest": bundle.manifest,
+            "manifest_sha256": bundle.manifest_sha256,
+            "calibration_sha256": bundle.calibration_sha256,
+            "calibration": {"alpha": cal.alpha(), "protocol": cal.protocol().as_str(), "n": cal.n(), "bundle_hash": cal.bundle_hash()},
+            "latent_dim": bundle.head.latent_dim(),
+            "head_parameters": bundle.head.n_parameters(),
+        },
+        "sensing": sensing_record(bundle, cfg, tau_u_source),
+        "message_types": crate::msg::layout(),
+    })
+}
+
+/// The `sensing` part of the `/ob/config` record: whether sense verdicts can
+/// be issued (the bundle has acquisition files) and the regressor loaded.
+pub fn sensing_record(bundle: &Bundle, cfg: &NodeConfig, tau_u_source: &str) -> serde_json::Value {
+    let mut rec = sensing_enabled_record(bundle, cfg);
+    // Where decision.tau_u came from, and the bundle's recorded threshold (null without sensing.json).
+    rec["tau_u"] = serde_json::json!({
+        "value": cfg.decision.tau_u.value(),
+        "source": tau_u_source,
+        "bundle_record": bundle.sensing.as_ref().map(|s| serde_json::json!({
+            "sha256": s.sha256,
+            "record": s.record,
+        })),
+    });
+    rec
+}
+
+fn sensing_enabled_record(bundle: &Bundle, cfg: &NodeConfig) -> serde_json::Value {
+    match &bundle.acquisition {
+        Some(acq) => serde_json::json!({
+            "enabled": true,
+            "reason": "bundle has acquisition.json + acquisition.safetensors",
+            "n_viewpoints": acq.n_viewpoints(),
+            "acquisition": {
+                "latent_dim": acq.latent_dim(),
+                "hidden": acq.spec().hidden,
+                "config_hash": acq.spec().config_hash,
+                "parameters": acq.n_parameters(),
+                "sha256": {
+                    "acquisition.json": bundle.manifest.pointer("/files/acquisition.json"),
+                    "acquisition.safetensors": bundle.manifest.pointer("/files/acquisition.safetensors"),
+                },
+            },
+            "probe_enabled": cfg.probe.enabled,
+        }),
+        None => serde_json::json!({
+            "enabled": false,
+            "reason": "the bundle has no acquisition files: no sense verdict is issued",
+            "n_viewpoints": cfg.decision.n_viewpoints,
+            "acquisition": null,
+            "probe_enabled": cfg.probe.enabled,
+        }),
+    }
 }
 
 #[cfg(test)]

@@ -8,10 +8,10 @@
 //! logs.
 
 use crate::bundle::Bundle;
+use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::decide::{Engine, FeedbackOutcome, Workspace};
 use crate::error::Result;
-use crate::ipc::monotonic_ns;
 use crate::log::{Channel, LogWriter};
 use crate::logger::{Entry, LogStats, Logger, LoggerOptions};
 use crate::msg::{DecisionMsg, FeedbackMsg, LatentMsg};
@@ -63,7 +63,7 @@ impl Session {
         // The resolved config (`decision.tau_u` a number).
         let cfg = engine.config();
         let mut log = LogWriter::create(&cfg.node.log, cfg.node.flush_every)?;
-        log.write(Channel::Config, &crate::ipc::config_record(bundle, cfg, tau_u_source))?;
+        log.write(Channel::Config, &crate::record::config_record(bundle, cfg, tau_u_source))?;
         log.flush()?;
         Ok(Self::with_sink(engine, Sink::Log(Logger::spawn(log, opts)?)))
     }

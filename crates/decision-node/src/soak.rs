@@ -30,9 +30,10 @@ use serde::Deserialize;
 use serde_json::{Value, json};
 
 use crate::bench::synthetic_latent;
+use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::error::{Error, Result};
-use crate::ipc::{Qos, monotonic_ns, open_service, service_name};
+use crate::ipc::{Qos, open_service, service_name};
 use crate::log::{TOPIC_DECISION, TOPIC_DELIVERY, TOPIC_LATENT, visit_log};
 use crate::msg::{
     DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_SENSE_RESPONSE, LatentMsg, RejectCode, Verdict,

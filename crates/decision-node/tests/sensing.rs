@@ -166,7 +166,7 @@ fn sensing_is_disabled_without_acquisition_files_and_a_mismatch_is_refused() {
 
     // With the files: enabled in /ob/config; a different n_viewpoints is refused.
     let full = bundle();
-    let record = decision_node::ipc::config_record(&full, &NodeConfig::default(), "config");
+    let record = decision_node::record::config_record(&full, &NodeConfig::default(), "config");
     assert_eq!(record["sensing"]["enabled"], true);
     assert_eq!(record["sensing"]["n_viewpoints"], 8);
     let mut cfg = NodeConfig::default();
