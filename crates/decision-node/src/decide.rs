@@ -27,12 +27,10 @@
 //! scores again when that differs (bitwise), so the result never depends on
 //! how inputs were batched or on the thread count.
 
-use std::collections::{HashMap, VecDeque};
-
 use conformal::{AcceptRule, Aci, AciConfig, Filter, PredictionSet, Projection};
 use outcome_head::{
-    Acquisition, AcquisitionScratch, Assimilation, Gaussian, Head, Mixture, N_OUTPUTS, Outcome, Scratch, argmax_first,
-    sample_latents, success_moments,
+    Acquisition, AcquisitionScratch, Gaussian, Head, Mixture, N_OUTPUTS, Outcome, Scratch, sample_latents,
+    success_moments,
 };
 
 use crate::bundle::Bundle;
@@ -49,6 +47,8 @@ use crate::record::{
 };
 use crate::rng::{RHO_KEY_TAG, sample_candidates};
 use crate::rule::{RuleInput, RuleOutcome, rule};
+use crate::sensing;
+use crate::store::{Bounded, Probe, Scenes};
 
 /// Latent flags that make a latent a new prior for its scene.
 const NEW_PRIOR: u32 = LATENT_FLAG_REENCODED | LATENT_FLAG_SENSE_RESPONSE;
@@ -129,41 +129,15 @@ struct Remembered {
     q_hat: f64,
     alpha_t: f64,
     feedback_seen: bool,
-    generation: u64,
     /// The executed action (act verdicts).
     action: [f32; ACTION_DIM],
     /// The latent the decision used and the probes it carried (act verdicts).
     latent: Option<(Gaussian, u32)>,
 }
 
-/// One assimilated probe, kept for re-assimilation from a new prior.
-#[derive(Debug, Clone, Copy)]
-struct Probe {
-    decision_seq: u64,
-    action: [f32; ACTION_DIM],
-    outcome: Outcome,
-}
-
-/// What the engine keeps per scene (at most `node.decision_memory` scenes,
-/// the oldest forgotten first).
-#[derive(Debug, Clone, Default)]
-struct SceneState {
-    sense_used: u32,
-    /// Seq of the sense verdict awaiting its `SENSE_RESPONSE`.
-    outstanding_sense: Option<u64>,
-    /// Stored probes in arrival order (at most `node.decision_memory` over all scenes).
-    probes: VecDeque<Probe>,
-    /// The persisted latent and the number of probes it carries.
-    persisted: Option<(Gaussian, u32)>,
-}
-
 fn same_bits(a: &Gaussian, b: &Gaussian) -> bool {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     bits(&a.mu) == bits(&b.mu) && bits(&a.logvar) == bits(&b.logvar)
-}
-
-fn finite(g: &Gaussian) -> bool {
-    g.mu.iter().chain(&g.logvar).all(|x| x.is_finite())
 }
 
 /// Counts of verdicts and rejects so far.
@@ -192,12 +166,10 @@ pub struct Engine {
     acquisition: Option<Acquisition>,
     acq_scratch: AcquisitionScratch,
     rescore: Workspace,
-    decisions: HashMap<u64, Remembered>,
-    order: VecDeque<(u64, u64)>,
-    generation: u64,
-    scenes: HashMap<u64, SceneState>,
-    scene_order: VecDeque<u64>,
-    probe_order: VecDeque<(u64, u64)>,
+    /// The decisions feedback may refer to (at most `node.decision_memory`).
+    decisions: Bounded<u64, Remembered>,
+    /// The per-scene state (at most `node.decision_memory` scenes and stored probes).
+    scenes: Scenes,
     counts: Counts,
     /// The `node.threads - 1` scoring workers, started once (shared by clones).
     pool: SharedPool,
@@ -248,6 +220,7 @@ impl Engine {
             reason: e.to_string(),
         })?;
         let cfg_threads = cfg.node.threads.clamp(1, cfg.decision.k.max(1));
+        let memory = cfg.node.decision_memory;
         Ok(Self {
             cfg,
             head: bundle.head.clone(),
@@ -255,12 +228,8 @@ impl Engine {
             acquisition: bundle.acquisition.clone(),
             acq_scratch: AcquisitionScratch::default(),
             rescore: Workspace::default(),
-            decisions: HashMap::new(),
-            order: VecDeque::new(),
-            generation: 0,
-            scenes: HashMap::new(),
-            scene_order: VecDeque::new(),
-            probe_order: VecDeque::new(),
+            decisions: Bounded::new(memory),
+            scenes: Scenes::new(memory),
             counts: Counts::default(),
             pool: SharedPool::new(Pool::new(cfg_threads.saturating_sub(1))),
             tau_u,
@@ -274,12 +243,12 @@ impl Engine {
 
     /// The scene's persisted latent, if it has one.
     pub fn persisted_latent(&self, scene: u64) -> Option<&Gaussian> {
-        self.scenes.get(&scene).and_then(|s| s.persisted.as_ref()).map(|(g, _)| g)
+        self.scenes.get(scene).and_then(|s| s.persisted.as_ref()).map(|(g, _)| g)
     }
 
     /// The seq of the scene's outstanding sense verdict, if any.
     pub fn outstanding_sense(&self, scene: u64) -> Option<u64> {
-        self.scenes.get(&scene).and_then(|s| s.outstanding_sense)
+        self.scenes.get(scene).and_then(|s| s.outstanding_sense)
     }
 
     /// The config.
@@ -475,7 +444,6 @@ impl Engine {
         alpha_t: f64,
         latent: Option<(Gaussian, u32)>,
     ) {
-        self.generation += 1;
         let seq = msg.seq;
         let entry = Remembered {
             scene_id: msg.scene_id,
@@ -485,147 +453,44 @@ impl Engine {
             q_hat,
             alpha_t,
             feedback_seen: false,
-            generation: self.generation,
             action: msg.action,
             latent,
         };
         self.decisions.insert(seq, entry);
-        self.order.push_back((seq, self.generation));
-        while self.order.len() > self.cfg.node.decision_memory {
-            if let Some((old, generation)) = self.order.pop_front()
-                && self.decisions.get(&old).is_some_and(|e| e.generation == generation)
-            {
-                self.decisions.remove(&old);
-            }
-        }
     }
 
     fn sense_left(&self, scene: u64) -> u32 {
-        let used = self.scenes.get(&scene).map_or(0, |s| s.sense_used);
-        self.cfg.decision.sense_budget.saturating_sub(used)
-    }
-
-    /// The scene's state, created (and the oldest scene forgotten beyond
-    /// `node.decision_memory` scenes) when it has none.
-    fn scene_mut(&mut self, scene: u64) -> &mut SceneState {
-        if !self.scenes.contains_key(&scene) {
-            self.scene_order.push_back(scene);
-            while self.scene_order.len() > self.cfg.node.decision_memory {
-                if let Some(old) = self.scene_order.pop_front() {
-                    self.scenes.remove(&old);
-                }
-            }
-        }
-        self.scenes.entry(scene).or_default()
-    }
-
-    fn use_sense(&mut self, scene: u64, seq: u64) {
-        let state = self.scene_mut(scene);
-        state.sense_used += 1;
-        state.outstanding_sense = Some(seq);
-    }
-
-    /// Stores an assimilated probe; beyond `node.decision_memory` probes over
-    /// all scenes the oldest is forgotten.
-    fn store_probe(&mut self, scene: u64, probe: Probe) {
-        self.scene_mut(scene).probes.push_back(probe);
-        self.probe_order.push_back((scene, probe.decision_seq));
-        while self.probe_order.len() > self.cfg.node.decision_memory {
-            if let Some((old_scene, old_seq)) = self.probe_order.pop_front()
-                && let Some(state) = self.scenes.get_mut(&old_scene)
-                && state.probes.front().is_some_and(|p| p.decision_seq == old_seq)
-            {
-                state.probes.pop_front();
-            }
-        }
-    }
-
-    #[allow(clippy::too_many_arguments)] // one record field each
-    fn probe_record(
-        &self,
-        kind: &str,
-        seq: u64,
-        scene_id: u64,
-        probes: Vec<u64>,
-        prior: &Gaussian,
-        posterior: &Gaussian,
-        last: Option<&Assimilation>,
-        error: Option<String>,
-    ) -> ProbeRecord {
-        let p = &self.cfg.probe;
-        ProbeRecord {
-            kind: kind.into(),
-            seq,
-            scene_id,
-            probes,
-            seed: self.cfg.node.seed,
-            steps: p.steps,
-            samples: p.samples,
-            step_size: J32(p.step_size),
-            trust_radius: J32(p.trust_radius),
-            lambda: J32(p.tta().lambda),
-            prior_mu: j32s(&prior.mu),
-            prior_logvar: j32s(&prior.logvar),
-            mu: j32s(&posterior.mu),
-            logvar: j32s(&posterior.logvar),
-            losses: last.map(|a| a.losses.iter().map(|&l| J64(l)).collect()).unwrap_or_default(),
-            mean_shift: J64(last.map_or(0.0, |a| a.mean_shift)),
-            error,
-        }
-    }
-
-    /// One probe update (Eq. tta) from `prior`, ChaCha stream `decision_seq`
-    /// of the node seed; an error or a non-finite posterior is reported.
-    fn assimilate_one(&self, prior: &Gaussian, probe: &Probe) -> std::result::Result<Assimilation, String> {
-        let res = self
-            .head
-            .assimilate_probe(
-                prior,
-                &probe.action,
-                probe.outcome,
-                &self.cfg.probe.tta(),
-                self.cfg.node.seed,
-                probe.decision_seq,
-            )
-            .map_err(|e| e.to_string())?;
-        if !finite(&res.posterior) {
-            return Err(format!("probe {}: the posterior is not finite", probe.decision_seq));
-        }
-        Ok(res)
+        self.scenes.sense_left(scene, self.cfg.decision.sense_budget)
     }
 
     /// A new prior for the scene: its stored probes are assimilated again
     /// from it, in order, and the result persisted. `None` (and no persisted
     /// latent) when the scene has no stored probes.
     fn reassimilate(&mut self, m: &LatentMsg, prior: &Gaussian) -> Option<(ProbeRecord, Option<(Gaussian, u32)>)> {
-        let probes: Vec<Probe> = self.scenes.get(&m.scene_id).map(|s| s.probes.iter().copied().collect())?;
+        let probes: Vec<Probe> = self.scenes.get(m.scene_id).map(|s| s.probes.iter().copied().collect())?;
         if probes.is_empty() {
-            if let Some(state) = self.scenes.get_mut(&m.scene_id) {
+            if let Some(state) = self.scenes.get_mut(m.scene_id) {
                 state.persisted = None;
             }
             return None;
         }
-        let mut q = prior.clone();
-        let mut last = None;
-        let mut error = None;
-        for probe in &probes {
-            match self.assimilate_one(&q, probe) {
-                Ok(res) => {
-                    q = res.posterior.clone();
-                    last = Some(res);
-                }
-                Err(e) => {
-                    error = Some(e);
-                    break;
-                }
-            }
-        }
-        let persisted = error.is_none().then(|| (q.clone(), probes.len() as u32));
+        let chain = sensing::reassimilate(&self.head, &self.cfg, prior, &probes);
+        let persisted = chain.error.is_none().then(|| (chain.latent.clone(), probes.len() as u32));
         let seqs = probes.iter().map(|p| p.decision_seq).collect();
-        let shown = if error.is_none() { &q } else { prior };
-        let record = self.probe_record("reassimilated", m.seq, m.scene_id, seqs, prior, shown, last.as_ref(), error);
+        let shown = if chain.error.is_none() { &chain.latent } else { prior };
+        let record = sensing::probe_record(
+            &self.cfg,
+            "reassimilated",
+            m.seq,
+            m.scene_id,
+            seqs,
+            prior,
+            shown,
+            chain.last.as_ref(),
+            chain.error.clone(),
+        );
         self.counts.probe_updates += 1;
-        if let Some(state) = self.scenes.get_mut(&m.scene_id) {
+        if let Some(state) = self.scenes.get_mut(m.scene_id) {
             state.persisted = persisted.clone();
         }
         Some((record, persisted))
@@ -758,7 +623,7 @@ impl Engine {
         let message = self.message_latent(m);
         let (latent, source, carried) = if m.flags & NEW_PRIOR != 0 {
             if sense_response_to.is_some()
-                && let Some(state) = self.scenes.get_mut(&m.scene_id)
+                && let Some(state) = self.scenes.get_mut(m.scene_id)
             {
                 state.outstanding_sense = None;
             }
@@ -773,7 +638,7 @@ impl Engine {
                 }
                 None => (message, "message", 0),
             }
-        } else if let Some(state) = self.scenes.get(&m.scene_id)
+        } else if let Some(state) = self.scenes.get(m.scene_id)
             && let Some((q, n)) = &state.persisted
         {
             (q.clone(), "persisted", *n)
@@ -803,19 +668,17 @@ impl Engine {
             sense_budget_left: self.sense_left(m.scene_id),
             acquisition: self.acquisition.is_some(),
         });
-        // Sense: b* = argmax_b alpha_omega on the latent used.
+        // Sense: b* = argmax_b alpha_omega on the latent used (sensing.rs).
         let mut alpha = Vec::new();
         let mut viewpoint = None;
         if verdict == Verdict::Sense
             && let Some(acq) = &self.acquisition
         {
-            alpha = vec![0.0_f32; acq.n_viewpoints()];
-            let best = acq
-                .scores_into(&latent.mu, &latent.logvar, &mut alpha, &mut self.acq_scratch)
-                .map_err(|e| e.to_string())
-                .and_then(|()| argmax_first(&alpha).ok_or_else(|| format!("alpha_omega gave {alpha:?}")));
-            match best {
-                Ok(b) => viewpoint = Some(b),
+            match sensing::choose_viewpoint(acq, &mut self.acq_scratch, &latent) {
+                Ok((b, scores)) => {
+                    viewpoint = Some(b);
+                    alpha = scores;
+                }
                 Err(detail) => {
                     let rej = Reject { code: RejectCode::Internal, detail: format!("acquisition: {detail}") };
                     return self.reject_latent(m, msg, rej, filter, rng, probe);
@@ -823,7 +686,7 @@ impl Engine {
             }
         }
         if let Some(b) = viewpoint {
-            self.use_sense(m.scene_id, m.seq);
+            self.scenes.use_sense(m.scene_id, m.seq);
             msg.viewpoint = b as i32;
         }
         msg.verdict = verdict as u32;
@@ -970,9 +833,10 @@ impl Engine {
         };
         self.counts.probe_updates += 1;
         let seqs = vec![f.decision_seq];
-        match self.assimilate_one(&prior, &probe) {
+        match sensing::assimilate_one(&self.head, &self.cfg, &prior, &probe) {
             Ok(res) => {
-                let record = self.probe_record(
+                let record = sensing::probe_record(
+                    &self.cfg,
                     "probe",
                     f.decision_seq,
                     f.scene_id,
@@ -982,11 +846,12 @@ impl Engine {
                     Some(&res),
                     None,
                 );
-                self.store_probe(f.scene_id, probe);
-                self.scene_mut(f.scene_id).persisted = Some((res.posterior, carried + 1));
+                self.scenes.store_probe(f.scene_id, probe);
+                self.scenes.scene_mut(f.scene_id).persisted = Some((res.posterior, carried + 1));
                 Some(Box::new(record))
             }
-            Err(e) => Some(Box::new(self.probe_record(
+            Err(e) => Some(Box::new(sensing::probe_record(
+                &self.cfg,
                 "probe",
                 f.decision_seq,
                 f.scene_id,

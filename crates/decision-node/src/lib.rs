@@ -18,8 +18,10 @@ pub mod record;
 pub mod replay;
 pub mod rng;
 pub mod rule;
+pub mod sensing;
 pub mod session;
 pub mod soak;
+pub mod store;
 
 pub use bundle::Bundle;
 pub use config::NodeConfig;
