@@ -1,17 +1,20 @@
-//! The decision rule of Algorithm 2, as a deterministic state machine.
+//! The engine of Algorithm 2: a deterministic state machine that drives the
+//! engine's parts in input order (docs/decision-node.md, "One decision").
 //!
 //! A latent goes through two stages:
 //!
-//! 1. [`Engine::score`] (pure): validation, candidates (the
-//!    message's, or N_a from rho, [`crate::rng`]), K latent samples with the
-//!    ChaCha20 stream (node seed, seq) and the head's s and v per candidate,
-//!    the K x N_a head rows split over `node.threads` threads by a fixed
-//!    partition of the samples and reduced in sample order after the join
-//!    (bit-identical to `outcome_head::Head::mixture_into` on one thread).
-//! 2. [`Engine::decide`] (in input order): U = mean v; a sense verdict when
-//!    U > tau_U and the scene's budget remains; otherwise the singleton filter
-//!    at the current ACI level (`conformal`), then abstain or
-//!    argmax s - lambda v.
+//! 1. [`Engine::score`] (pure): the input checks ([`crate::check`]), then
+//!    scoring ([`crate::score`]: candidates, K latent samples, the head's s
+//!    and v per candidate on `node.threads` threads, [`crate::pool`]) on the
+//!    scene's persisted latent as it stands or the message's.
+//! 2. [`Engine::decide`] (in input order): the latent the decision uses
+//!    (persisted, re-assimilated from a new prior: [`crate::sensing`]),
+//!    scoring again when that differs bitwise, Algorithm 2's rule
+//!    ([`crate::rule`], a pure function: U, the filtered set, sense /
+//!    abstain / act), the viewpoint of a sense verdict
+//!    ([`crate::sensing::choose_viewpoint`]), the decision memory and scene
+//!    state ([`crate::store`]), and the `/ob/decision` record, built in one
+//!    place (`Engine::decision_record`).
 //!
 //! Feedback ([`Engine::on_feedback`]) computes err_t from the executed
 //! action's prediction set at the q_hat its decision used and takes the
@@ -28,64 +31,31 @@
 //! how inputs were batched or on the thread count.
 
 use conformal::{AcceptRule, Aci, AciConfig, Filter, PredictionSet, Projection};
-use outcome_head::{
-    Acquisition, AcquisitionScratch, Gaussian, Head, Mixture, N_OUTPUTS, Outcome, Scratch, sample_latents,
-    success_moments,
-};
+use outcome_head::{Acquisition, AcquisitionScratch, Gaussian, Head, Outcome};
 
 use crate::bundle::Bundle;
+use crate::check;
+pub use crate::check::Reject;
 use crate::config::NodeConfig;
 use crate::error::{Error, Result};
 use crate::msg::{
     ACTION_DIM, DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_REENCODED, LATENT_FLAG_SENSE_RESPONSE,
-    LatentMsg, MAX_CAND, RejectCode, Verdict, bytes_of,
+    LatentMsg, RejectCode, Verdict, bytes_of,
 };
 use crate::pool::{Pool, SharedPool};
 use crate::record::{
     AciRecord, DecisionRecord, DecisionTiming, J32, J64, LatentUsedRecord, ProbeRecord, RejectRecord, RngRecord, hex,
     j32s,
 };
-use crate::rng::{RHO_KEY_TAG, sample_candidates};
+use crate::rng::RHO_KEY_TAG;
 use crate::rule::{RuleInput, RuleOutcome, rule};
+use crate::score;
+pub use crate::score::{Scored, Workspace};
 use crate::sensing;
 use crate::store::{Bounded, Probe, Scenes};
 
 /// Latent flags that make a latent a new prior for its scene.
 const NEW_PRIOR: u32 = LATENT_FLAG_REENCODED | LATENT_FLAG_SENSE_RESPONSE;
-
-/// Buffers of [`Engine::score`]: the samples, head outputs, s and v of one
-/// decision, and one head scratch per scoring thread.
-#[derive(Debug, Default, Clone)]
-pub struct Workspace {
-    mix: Mixture,
-    scratch: Vec<Scratch>,
-}
-
-/// Why an input was rejected.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Reject {
-    /// The code.
-    pub code: RejectCode,
-    /// What exactly was wrong.
-    pub detail: String,
-}
-
-/// The result of the pure scoring stage of one latent.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Scored {
-    /// Set when the latent is malformed.
-    pub reject: Option<Reject>,
-    /// The candidates came from rho.
-    pub from_rho: bool,
-    /// Candidates, row-major n x 7.
-    pub cand: Vec<f32>,
-    /// s per candidate.
-    pub s: Vec<f32>,
-    /// v per candidate.
-    pub v: Vec<f32>,
-    /// The latent s and v were computed on (`None` when rejected in validation).
-    pub scored_on: Option<Gaussian>,
-}
 
 /// What a decided (not rejected) latent adds to its `/ob/decision` record.
 struct Decided<'a> {
@@ -175,10 +145,6 @@ pub struct Engine {
     pool: SharedPool,
     /// `decision.tau_u`, resolved.
     tau_u: f64,
-}
-
-fn first_non_finite(v: &[f32]) -> Option<usize> {
-    v.iter().position(|x| !x.is_finite())
 }
 
 impl Engine {
@@ -271,61 +237,6 @@ impl Engine {
         self.aci.filter()
     }
 
-    fn validate(&self, m: &LatentMsg, space: &crate::config::ActionSpaceSection) -> Option<Reject> {
-        let reject = |code, detail: String| Some(Reject { code, detail });
-        let d = self.head.latent_dim();
-        if m.latent_dim as usize != d {
-            return reject(
-                RejectCode::LatentDim,
-                format!("latent_dim = {}, the bundle's head has d = {d}", m.latent_dim),
-            );
-        }
-        if m.n_cand as usize > MAX_CAND {
-            return reject(RejectCode::NCand, format!("n_cand = {} exceeds {MAX_CAND}", m.n_cand));
-        }
-        let nv = self.cfg.decision.n_viewpoints;
-        if m.view_count == 0 || m.view_count > nv {
-            return reject(
-                RejectCode::ViewpointOutOfRange,
-                format!("view_count = {} is not in 1..={nv}", m.view_count),
-            );
-        }
-        for (name, v) in [("mu", &m.mu[..d]), ("logvar", &m.logvar[..d])] {
-            if let Some(i) = first_non_finite(v) {
-                return reject(RejectCode::NonFiniteLatent, format!("{name}[{i}] = {}", v[i]));
-            }
-        }
-        let (lo, hi) = (self.cfg.decision.logvar_min, self.cfg.decision.logvar_max);
-        if let Some(i) = m.logvar[..d].iter().position(|&x| x < lo || x > hi) {
-            return reject(RejectCode::LogvarBand, format!("logvar[{i}] = {} outside [{lo}, {hi}]", m.logvar[i]));
-        }
-        for (j, row) in m.cand[..m.n_cand as usize].iter().enumerate() {
-            if let Some(c) = first_non_finite(row) {
-                return reject(RejectCode::NonFiniteCandidate, format!("cand[{j}][{c}] = {}", row[c]));
-            }
-            let angle = (row[3] as f64).hypot(row[4] as f64).hypot(row[5] as f64);
-            if angle > std::f64::consts::PI + 1e-5 {
-                return reject(
-                    RejectCode::CandidateOutOfSpace,
-                    format!("cand[{j}]: rotation angle {angle} exceeds pi (axis-angle branch)"),
-                );
-            }
-            if !(row[6] >= 0.0 && row[6] <= space.max_opening_m) {
-                return reject(
-                    RejectCode::CandidateOutOfSpace,
-                    format!("cand[{j}]: width {} outside [0, {}]", row[6], space.max_opening_m),
-                );
-            }
-            if let Some(i) = (0..3).find(|&i| row[i] < space.workspace_min_m[i] || row[i] > space.workspace_max_m[i]) {
-                return reject(
-                    RejectCode::CandidateOutOfSpace,
-                    format!("cand[{j}]: translation[{i}] = {} outside the workspace", row[i]),
-                );
-            }
-        }
-        None
-    }
-
     fn message_latent(&self, m: &LatentMsg) -> Gaussian {
         let d = self.head.latent_dim();
         Gaussian { mu: m.mu[..d].to_vec(), logvar: m.logvar[..d].to_vec() }
@@ -335,85 +246,14 @@ impl Engine {
     /// A latent without new-prior flags is scored on the scene's persisted
     /// latent as it stands now (stage 2 checks it is still the one to use).
     pub fn score(&self, m: &LatentMsg, ws: &mut Workspace) -> Scored {
-        if let Some(reject) = self.validate(m, &self.cfg.action_space) {
+        if let Some(reject) = check::latent(m, self.head.latent_dim(), &self.cfg) {
             return Scored { reject: Some(reject), ..Scored::default() };
         }
         let latent = match self.persisted_latent(m.scene_id) {
             Some(p) if m.flags & NEW_PRIOR == 0 => p.clone(),
             _ => self.message_latent(m),
         };
-        self.score_on(m, latent, ws)
-    }
-
-    /// Candidates, samples, s and v of a validated message on `latent`.
-    fn score_on(&self, m: &LatentMsg, latent: Gaussian, ws: &mut Workspace) -> Scored {
-        let mut out = Scored::default();
-        if m.n_cand == 0 {
-            out.from_rho = true;
-            sample_candidates(&self.cfg.rho, self.cfg.node.seed, m.seq, self.cfg.decision.n_a, &mut out.cand);
-        } else {
-            out.cand = m.cand[..m.n_cand as usize].iter().flatten().copied().collect();
-        }
-        if let Err(e) = self.mixture(&latent, &out.cand, m.seq, ws) {
-            return Scored { reject: Some(Reject { code: RejectCode::Internal, detail: e.to_string() }), ..out };
-        }
-        if let Some(j) = ws.mix.s.iter().zip(&ws.mix.v).position(|(s, v)| !(s.is_finite() && v.is_finite())) {
-            let detail = format!("head gave s[{j}] = {}, v[{j}] = {}", ws.mix.s[j], ws.mix.v[j]);
-            return Scored { reject: Some(Reject { code: RejectCode::Internal, detail }), ..out };
-        }
-        out.s = ws.mix.s.clone();
-        out.v = ws.mix.v.clone();
-        out.scored_on = Some(latent);
-        out
-    }
-
-    /// s and v of `cand` (row-major n x 7) on `latent`: K samples from the
-    /// ChaCha20 stream (node seed, `stream`) on this thread, the K x n head
-    /// rows on `node.threads` threads (the samples split into contiguous
-    /// blocks of ceil(K / threads), block 0 on this thread and block i on
-    /// the engine's persistent worker i - 1 ([`crate::pool`]), each writing
-    /// its own rows), then s and v reduced over the samples in sample order after the
-    /// join (`outcome_head::success_moments`). Each head row depends on its
-    /// sample and candidate only, so the result is the same for every
-    /// thread count (and the same as `Head::mixture_into`).
-    fn mixture(&self, latent: &Gaussian, cand: &[f32], stream: u64, ws: &mut Workspace) -> outcome_head::Result<()> {
-        let (k, d, n_a) = (self.cfg.decision.k, self.head.latent_dim(), cand.len() / ACTION_DIM);
-        let mix = &mut ws.mix;
-        mix.z.resize(k * d, 0.0);
-        sample_latents(&latent.mu, &latent.logvar, k, self.cfg.node.seed, stream, &mut mix.z)?;
-        mix.outputs.resize(k * n_a * N_OUTPUTS, 0.0);
-        let threads = self.cfg.node.threads.clamp(1, k.max(1));
-        if ws.scratch.len() < threads {
-            ws.scratch.resize_with(threads, Scratch::default);
-        }
-        if threads == 1 {
-            self.head.forward(&mix.z, k, cand, n_a, &mut mix.outputs, &mut ws.scratch[0])?;
-        } else {
-            let per = k.div_ceil(threads);
-            let head = &self.head;
-            let blocks = k.div_ceil(per);
-            let mut results: Vec<outcome_head::Result<()>> = (0..blocks).map(|_| Ok(())).collect();
-            let mut tasks: Vec<_> = mix
-                .z
-                .chunks(per * d)
-                .zip(mix.outputs.chunks_mut(per * n_a * N_OUTPUTS))
-                .zip(&mut ws.scratch)
-                .zip(&mut results)
-                .map(|(((z, out), sc), res)| move || *res = head.forward(z, z.len() / d, cand, n_a, out, sc))
-                .collect();
-            let mut dyns: Vec<&mut (dyn FnMut() + Send)> =
-                tasks.iter_mut().map(|t| t as &mut (dyn FnMut() + Send)).collect();
-            // Block 0 on this thread, block i on the engine's worker i - 1.
-            self.pool.run(&mut dyns);
-            drop(dyns);
-            drop(tasks);
-            // The first error in block order.
-            results.into_iter().collect::<outcome_head::Result<Vec<()>>>()?;
-        }
-        mix.s.resize(n_a, 0.0);
-        mix.v.resize(n_a, 0.0);
-        success_moments(&mix.outputs, k, n_a, &mut mix.s, &mut mix.v);
-        Ok(())
+        score::score_on(&self.head, &self.cfg, &self.pool, m, latent, ws)
     }
 
     /// Counts the reject and builds its `/ob/reject` record (`kind` is
@@ -649,7 +489,7 @@ impl Engine {
             scored
         } else {
             let mut ws = std::mem::take(&mut self.rescore);
-            let again = self.score_on(m, latent.clone(), &mut ws);
+            let again = score::score_on(&self.head, &self.cfg, &self.pool, m, latent.clone(), &mut ws);
             self.rescore = ws;
             again
         };
@@ -723,15 +563,7 @@ impl Engine {
 
     fn feedback_check(&self, f: &FeedbackMsg) -> std::result::Result<Remembered, Reject> {
         let reject = |code, detail: String| Err(Reject { code, detail });
-        if f.success > 1 {
-            return reject(RejectCode::FeedbackBadSuccess, format!("success = {}", f.success));
-        }
-        if !(f.margin.is_finite() && f.slip.is_finite()) {
-            return reject(RejectCode::FeedbackNonFinite, format!("margin = {}, slip = {}", f.margin, f.slip));
-        }
-        if f.slip < 0.0 {
-            return reject(RejectCode::FeedbackNegativeSlip, format!("slip = {}", f.slip));
-        }
+        check::feedback_values(f)?;
         let probe = f.flags & FEEDBACK_FLAG_PROBE != 0;
         let Some(entry) = self.decisions.get(&f.decision_seq).cloned() else {
             return reject(

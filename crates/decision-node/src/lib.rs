@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod bundle;
+pub mod check;
 pub mod clock;
 pub mod config;
 pub mod decide;
@@ -18,6 +19,7 @@ pub mod record;
 pub mod replay;
 pub mod rng;
 pub mod rule;
+pub mod score;
 pub mod sensing;
 pub mod session;
 pub mod soak;
