@@ -28,7 +28,7 @@ use crate::error::{Error, Result};
 use crate::ipc::{Qos, ServeOptions, open_service, serve, service_name};
 use crate::msg::{DecisionMsg, LatentMsg};
 use crate::replay::latency_summary;
-use crate::session::Session;
+use crate::session::{Input, Session};
 
 /// What to measure.
 #[derive(Debug, Clone)]
@@ -74,7 +74,7 @@ fn in_process(bundle: &Bundle, cfg: &NodeConfig, opts: &BenchOptions, log_path: 
     for i in 0..(opts.n + warm) as u64 {
         let m = synthetic_latent(d, i);
         let t0 = Instant::now();
-        session.latents(&[(m, monotonic_ns())], &mut sink)?;
+        session.input(&Input::Latent(m, monotonic_ns()), &mut sink)?;
         let t1 = Instant::now();
         if i >= warm as u64 {
             total_ns.push((t1 - t0).as_nanos() as u64);

@@ -27,7 +27,7 @@ use crate::log::{
 use crate::logger::Entry;
 use crate::msg::decision_from_bytes;
 use crate::record::{FeedbackRecord, LatentRecord, unhex};
-use crate::session::Session;
+use crate::session::{Input, Session};
 
 /// The first output that differs.
 #[derive(Debug, Clone, PartialEq)]
@@ -190,13 +190,13 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
             TOPIC_LATENT => {
                 let r: LatentRecord =
                     serde_json::from_value(m.json.clone()).map_err(|e| record_err(log, m, e.to_string()))?;
-                session.latents(&[(r.to_msg(), r.timing.recv_ns)], &mut no_publish)?;
+                session.input(&Input::Latent(r.to_msg(), r.timing.recv_ns), &mut no_publish)?;
                 inputs += 1;
             }
             TOPIC_FEEDBACK => {
                 let r: FeedbackRecord =
                     serde_json::from_value(m.json.clone()).map_err(|e| record_err(log, m, e.to_string()))?;
-                session.feedback(&r.to_msg(), r.timing.recv_ns, &mut no_publish)?;
+                session.input(&Input::Feedback(r.to_msg(), r.timing.recv_ns), &mut no_publish)?;
                 inputs += 1;
             }
             TOPIC_DECISION | TOPIC_ACI | TOPIC_REJECT | TOPIC_PROBE => expected.push(m),
