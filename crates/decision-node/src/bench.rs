@@ -23,13 +23,14 @@ use iceoryx2::prelude::*;
 use serde_json::{Value, json};
 
 use crate::bundle::Bundle;
+use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::decide::{Engine, Workspace};
 use crate::error::{Error, Result};
-use crate::ipc::{Qos, ServeOptions, monotonic_ns, open_service, serve, service_name};
+use crate::ipc::{Qos, ServeOptions, open_service, serve, service_name};
 use crate::msg::{DecisionMsg, LatentMsg};
 use crate::replay::latency_summary;
-use crate::session::Session;
+use crate::session::{Input, Session};
 
 /// What to measure.
 #[derive(Debug, Clone)]
@@ -75,7 +76,7 @@ fn in_process(bundle: &Bundle, cfg: &NodeConfig, opts: &BenchOptions, log_path: 
     for i in 0..(opts.n + warm) as u64 {
         let m = synthetic_latent(d, i);
         let t0 = Instant::now();
-        session.latents(&[(m, monotonic_ns())], &mut sink)?;
+        session.input(&Input::Latent(m, monotonic_ns()), &mut sink)?;
         let t1 = Instant::now();
         if i >= warm as u64 {
             total_ns.push((t1 - t0).as_nanos() as u64);

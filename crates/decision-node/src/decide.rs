@@ -1,17 +1,20 @@
-//! The decision rule of Algorithm 2, as a deterministic state machine.
+//! The engine of Algorithm 2: a deterministic state machine that drives the
+//! engine's parts in input order (docs/decision-node.md, "One decision").
 //!
 //! A latent goes through two stages:
 //!
-//! 1. [`Engine::score`] (pure): validation, candidates (the
-//!    message's, or N_a from rho, [`crate::rng`]), K latent samples with the
-//!    ChaCha20 stream (node seed, seq) and the head's s and v per candidate,
-//!    the K x N_a head rows split over `node.threads` threads by a fixed
-//!    partition of the samples and reduced in sample order after the join
-//!    (bit-identical to `outcome_head::Head::mixture_into` on one thread).
-//! 2. [`Engine::decide`] (in input order): U = mean v; a sense verdict when
-//!    U > tau_U and the scene's budget remains; otherwise the singleton filter
-//!    at the current ACI level (`conformal`), then abstain or
-//!    argmax s - lambda v.
+//! 1. [`Engine::score`] (pure): the input checks ([`crate::check`]), then
+//!    scoring ([`crate::score`]: candidates, K latent samples, the head's s
+//!    and v per candidate on `node.threads` threads, [`crate::pool`]) on the
+//!    scene's persisted latent as it stands or the message's.
+//! 2. [`Engine::decide`] (in input order): the latent the decision uses
+//!    (persisted, re-assimilated from a new prior: [`crate::sensing`]),
+//!    scoring again when that differs bitwise, Algorithm 2's rule
+//!    ([`crate::rule`], a pure function: U, the filtered set, sense /
+//!    abstain / act), the viewpoint of a sense verdict
+//!    ([`crate::sensing::choose_viewpoint`]), the decision memory and scene
+//!    state ([`crate::store`]), and the `/ob/decision` record, built in one
+//!    place (`Engine::decision_record`).
 //!
 //! Feedback ([`Engine::on_feedback`]) computes err_t from the executed
 //! action's prediction set at the q_hat its decision used and takes the
@@ -27,62 +30,40 @@
 //! scores again when that differs (bitwise), so the result never depends on
 //! how inputs were batched or on the thread count.
 
-use std::collections::{HashMap, VecDeque};
-
 use conformal::{AcceptRule, Aci, AciConfig, Filter, PredictionSet, Projection};
-use outcome_head::{
-    Acquisition, AcquisitionScratch, Assimilation, Gaussian, Head, Mixture, N_OUTPUTS, Outcome, Scratch, argmax_first,
-    sample_latents, success_moments,
-};
+use outcome_head::{Acquisition, AcquisitionScratch, Gaussian, Head, Outcome};
 
 use crate::bundle::Bundle;
+use crate::check;
+pub use crate::check::Reject;
 use crate::config::NodeConfig;
 use crate::error::{Error, Result};
 use crate::msg::{
     ACTION_DIM, DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_REENCODED, LATENT_FLAG_SENSE_RESPONSE,
-    LatentMsg, MAX_CAND, RejectCode, Verdict, bytes_of,
+    LatentMsg, RejectCode, Verdict, bytes_of,
 };
+use crate::pool::{Pool, SharedPool};
 use crate::record::{
     AciRecord, DecisionRecord, DecisionTiming, J32, J64, LatentUsedRecord, ProbeRecord, RejectRecord, RngRecord, hex,
     j32s,
 };
-use crate::rng::{RHO_KEY_TAG, sample_candidates};
+use crate::rng::RHO_KEY_TAG;
+use crate::rule::{RuleInput, RuleOutcome, rule};
+use crate::score;
+pub use crate::score::{Scored, Workspace};
+use crate::sensing;
+use crate::store::{Bounded, Probe, Scenes};
 
 /// Latent flags that make a latent a new prior for its scene.
 const NEW_PRIOR: u32 = LATENT_FLAG_REENCODED | LATENT_FLAG_SENSE_RESPONSE;
 
-/// Buffers of [`Engine::score`]: the samples, head outputs, s and v of one
-/// decision, and one head scratch per scoring thread.
-#[derive(Debug, Default, Clone)]
-pub struct Workspace {
-    mix: Mixture,
-    scratch: Vec<Scratch>,
-}
-
-/// Why an input was rejected.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Reject {
-    /// The code.
-    pub code: RejectCode,
-    /// What exactly was wrong.
-    pub detail: String,
-}
-
-/// The result of the pure scoring stage of one latent.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Scored {
-    /// Set when the latent is malformed.
-    pub reject: Option<Reject>,
-    /// The candidates came from rho.
-    pub from_rho: bool,
-    /// Candidates, row-major n x 7.
-    pub cand: Vec<f32>,
-    /// s per candidate.
-    pub s: Vec<f32>,
-    /// v per candidate.
-    pub v: Vec<f32>,
-    /// The latent s and v were computed on (`None` when rejected in validation).
-    pub scored_on: Option<Gaussian>,
+/// What a decided (not rejected) latent adds to its `/ob/decision` record.
+struct Decided<'a> {
+    scored: &'a Scored,
+    filtered: &'a [usize],
+    alpha: &'a [f32],
+    sense_response_to: Option<u64>,
+    latent_used: LatentUsedRecord,
 }
 
 /// What the engine answers to one latent.
@@ -118,41 +99,15 @@ struct Remembered {
     q_hat: f64,
     alpha_t: f64,
     feedback_seen: bool,
-    generation: u64,
     /// The executed action (act verdicts).
     action: [f32; ACTION_DIM],
     /// The latent the decision used and the probes it carried (act verdicts).
     latent: Option<(Gaussian, u32)>,
 }
 
-/// One assimilated probe, kept for re-assimilation from a new prior.
-#[derive(Debug, Clone, Copy)]
-struct Probe {
-    decision_seq: u64,
-    action: [f32; ACTION_DIM],
-    outcome: Outcome,
-}
-
-/// What the engine keeps per scene (at most `node.decision_memory` scenes,
-/// the oldest forgotten first).
-#[derive(Debug, Clone, Default)]
-struct SceneState {
-    sense_used: u32,
-    /// Seq of the sense verdict awaiting its `SENSE_RESPONSE`.
-    outstanding_sense: Option<u64>,
-    /// Stored probes in arrival order (at most `node.decision_memory` over all scenes).
-    probes: VecDeque<Probe>,
-    /// The persisted latent and the number of probes it carries.
-    persisted: Option<(Gaussian, u32)>,
-}
-
 fn same_bits(a: &Gaussian, b: &Gaussian) -> bool {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     bits(&a.mu) == bits(&b.mu) && bits(&a.logvar) == bits(&b.logvar)
-}
-
-fn finite(g: &Gaussian) -> bool {
-    g.mu.iter().chain(&g.logvar).all(|x| x.is_finite())
 }
 
 /// Counts of verdicts and rejects so far.
@@ -181,17 +136,15 @@ pub struct Engine {
     acquisition: Option<Acquisition>,
     acq_scratch: AcquisitionScratch,
     rescore: Workspace,
-    decisions: HashMap<u64, Remembered>,
-    order: VecDeque<(u64, u64)>,
-    generation: u64,
-    scenes: HashMap<u64, SceneState>,
-    scene_order: VecDeque<u64>,
-    probe_order: VecDeque<(u64, u64)>,
+    /// The decisions feedback may refer to (at most `node.decision_memory`).
+    decisions: Bounded<u64, Remembered>,
+    /// The per-scene state (at most `node.decision_memory` scenes and stored probes).
+    scenes: Scenes,
     counts: Counts,
-}
-
-fn first_non_finite(v: &[f32]) -> Option<usize> {
-    v.iter().position(|x| !x.is_finite())
+    /// The `node.threads - 1` scoring workers, started once (shared by clones).
+    pool: SharedPool,
+    /// `decision.tau_u`, resolved.
+    tau_u: f64,
 }
 
 impl Engine {
@@ -200,8 +153,11 @@ impl Engine {
     /// # Errors
     /// [`Error::ConfigField`] when the ACI settings do not suit the calibration,
     /// [`Error::BundleField`] when the acquisition regressor's `n_viewpoints`
-    /// differs from `[decision].n_viewpoints`.
-    pub fn new(bundle: &Bundle, cfg: NodeConfig) -> Result<Self> {
+    /// differs from `[decision].n_viewpoints`, or when `decision.tau_u =
+    /// "bundle"` and the bundle has no `sensing.json` ([`NodeConfig::resolve`]).
+    pub fn new(bundle: &Bundle, mut cfg: NodeConfig) -> Result<Self> {
+        cfg.resolve(bundle)?;
+        let tau_u = cfg.decision.tau_u.value().unwrap_or(f64::INFINITY);
         if let Some(acq) = &bundle.acquisition
             && acq.n_viewpoints() != cfg.decision.n_viewpoints as usize
         {
@@ -229,6 +185,8 @@ impl Engine {
             field: "aci".into(),
             reason: e.to_string(),
         })?;
+        let cfg_threads = cfg.node.threads.clamp(1, cfg.decision.k.max(1));
+        let memory = cfg.node.decision_memory;
         Ok(Self {
             cfg,
             head: bundle.head.clone(),
@@ -236,13 +194,11 @@ impl Engine {
             acquisition: bundle.acquisition.clone(),
             acq_scratch: AcquisitionScratch::default(),
             rescore: Workspace::default(),
-            decisions: HashMap::new(),
-            order: VecDeque::new(),
-            generation: 0,
-            scenes: HashMap::new(),
-            scene_order: VecDeque::new(),
-            probe_order: VecDeque::new(),
+            decisions: Bounded::new(memory),
+            scenes: Scenes::new(memory),
             counts: Counts::default(),
+            pool: SharedPool::new(Pool::new(cfg_threads.saturating_sub(1))),
+            tau_u,
         })
     }
 
@@ -253,12 +209,12 @@ impl Engine {
 
     /// The scene's persisted latent, if it has one.
     pub fn persisted_latent(&self, scene: u64) -> Option<&Gaussian> {
-        self.scenes.get(&scene).and_then(|s| s.persisted.as_ref()).map(|(g, _)| g)
+        self.scenes.get(scene).and_then(|s| s.persisted.as_ref()).map(|(g, _)| g)
     }
 
     /// The seq of the scene's outstanding sense verdict, if any.
     pub fn outstanding_sense(&self, scene: u64) -> Option<u64> {
-        self.scenes.get(&scene).and_then(|s| s.outstanding_sense)
+        self.scenes.get(scene).and_then(|s| s.outstanding_sense)
     }
 
     /// The config.
@@ -281,61 +237,6 @@ impl Engine {
         self.aci.filter()
     }
 
-    fn validate(&self, m: &LatentMsg, space: &crate::config::ActionSpaceSection) -> Option<Reject> {
-        let reject = |code, detail: String| Some(Reject { code, detail });
-        let d = self.head.latent_dim();
-        if m.latent_dim as usize != d {
-            return reject(
-                RejectCode::LatentDim,
-                format!("latent_dim = {}, the bundle's head has d = {d}", m.latent_dim),
-            );
-        }
-        if m.n_cand as usize > MAX_CAND {
-            return reject(RejectCode::NCand, format!("n_cand = {} exceeds {MAX_CAND}", m.n_cand));
-        }
-        let nv = self.cfg.decision.n_viewpoints;
-        if m.view_count == 0 || m.view_count > nv {
-            return reject(
-                RejectCode::ViewpointOutOfRange,
-                format!("view_count = {} is not in 1..={nv}", m.view_count),
-            );
-        }
-        for (name, v) in [("mu", &m.mu[..d]), ("logvar", &m.logvar[..d])] {
-            if let Some(i) = first_non_finite(v) {
-                return reject(RejectCode::NonFiniteLatent, format!("{name}[{i}] = {}", v[i]));
-            }
-        }
-        let (lo, hi) = (self.cfg.decision.logvar_min, self.cfg.decision.logvar_max);
-        if let Some(i) = m.logvar[..d].iter().position(|&x| x < lo || x > hi) {
-            return reject(RejectCode::LogvarBand, format!("logvar[{i}] = {} outside [{lo}, {hi}]", m.logvar[i]));
-        }
-        for (j, row) in m.cand[..m.n_cand as usize].iter().enumerate() {
-            if let Some(c) = first_non_finite(row) {
-                return reject(RejectCode::NonFiniteCandidate, format!("cand[{j}][{c}] = {}", row[c]));
-            }
-            let angle = (row[3] as f64).hypot(row[4] as f64).hypot(row[5] as f64);
-            if angle > std::f64::consts::PI + 1e-5 {
-                return reject(
-                    RejectCode::CandidateOutOfSpace,
-                    format!("cand[{j}]: rotation angle {angle} exceeds pi (axis-angle branch)"),
-                );
-            }
-            if !(row[6] >= 0.0 && row[6] <= space.max_opening_m) {
-                return reject(
-                    RejectCode::CandidateOutOfSpace,
-                    format!("cand[{j}]: width {} outside [0, {}]", row[6], space.max_opening_m),
-                );
-            }
-            if let Some(i) = (0..3).find(|&i| row[i] < space.workspace_min_m[i] || row[i] > space.workspace_max_m[i]) {
-                return reject(
-                    RejectCode::CandidateOutOfSpace,
-                    format!("cand[{j}]: translation[{i}] = {} outside the workspace", row[i]),
-                );
-            }
-        }
-        None
-    }
-
     fn message_latent(&self, m: &LatentMsg) -> Gaussian {
         let d = self.head.latent_dim();
         Gaussian { mu: m.mu[..d].to_vec(), logvar: m.logvar[..d].to_vec() }
@@ -345,85 +246,14 @@ impl Engine {
     /// A latent without new-prior flags is scored on the scene's persisted
     /// latent as it stands now (stage 2 checks it is still the one to use).
     pub fn score(&self, m: &LatentMsg, ws: &mut Workspace) -> Scored {
-        if let Some(reject) = self.validate(m, &self.cfg.action_space) {
+        if let Some(reject) = check::latent(m, self.head.latent_dim(), &self.cfg) {
             return Scored { reject: Some(reject), ..Scored::default() };
         }
         let latent = match self.persisted_latent(m.scene_id) {
             Some(p) if m.flags & NEW_PRIOR == 0 => p.clone(),
             _ => self.message_latent(m),
         };
-        self.score_on(m, latent, ws)
-    }
-
-    /// Candidates, samples, s and v of a validated message on `latent`.
-    fn score_on(&self, m: &LatentMsg, latent: Gaussian, ws: &mut Workspace) -> Scored {
-        let mut out = Scored::default();
-        if m.n_cand == 0 {
-            out.from_rho = true;
-            sample_candidates(&self.cfg.rho, self.cfg.node.seed, m.seq, self.cfg.decision.n_a, &mut out.cand);
-        } else {
-            out.cand = m.cand[..m.n_cand as usize].iter().flatten().copied().collect();
-        }
-        if let Err(e) = self.mixture(&latent, &out.cand, m.seq, ws) {
-            return Scored { reject: Some(Reject { code: RejectCode::Internal, detail: e.to_string() }), ..out };
-        }
-        if let Some(j) = ws.mix.s.iter().zip(&ws.mix.v).position(|(s, v)| !(s.is_finite() && v.is_finite())) {
-            let detail = format!("head gave s[{j}] = {}, v[{j}] = {}", ws.mix.s[j], ws.mix.v[j]);
-            return Scored { reject: Some(Reject { code: RejectCode::Internal, detail }), ..out };
-        }
-        out.s = ws.mix.s.clone();
-        out.v = ws.mix.v.clone();
-        out.scored_on = Some(latent);
-        out
-    }
-
-    /// s and v of `cand` (row-major n x 7) on `latent`: K samples from the
-    /// ChaCha20 stream (node seed, `stream`) on this thread, the K x n head
-    /// rows on `node.threads` threads (the samples split into contiguous
-    /// blocks of ceil(K / threads), block i on thread i, each writing its own
-    /// rows), then s and v reduced over the samples in sample order after the
-    /// join (`outcome_head::success_moments`). Each head row depends on its
-    /// sample and candidate only, so the result is the same for every
-    /// thread count (and the same as `Head::mixture_into`).
-    fn mixture(&self, latent: &Gaussian, cand: &[f32], stream: u64, ws: &mut Workspace) -> outcome_head::Result<()> {
-        let (k, d, n_a) = (self.cfg.decision.k, self.head.latent_dim(), cand.len() / ACTION_DIM);
-        let mix = &mut ws.mix;
-        mix.z.resize(k * d, 0.0);
-        sample_latents(&latent.mu, &latent.logvar, k, self.cfg.node.seed, stream, &mut mix.z)?;
-        mix.outputs.resize(k * n_a * N_OUTPUTS, 0.0);
-        let threads = self.cfg.node.threads.clamp(1, k.max(1));
-        if ws.scratch.len() < threads {
-            ws.scratch.resize_with(threads, Scratch::default);
-        }
-        if threads == 1 {
-            self.head.forward(&mix.z, k, cand, n_a, &mut mix.outputs, &mut ws.scratch[0])?;
-        } else {
-            let per = k.div_ceil(threads);
-            let head = &self.head;
-            let mut blocks =
-                mix.z.chunks(per * d).zip(mix.outputs.chunks_mut(per * n_a * N_OUTPUTS)).zip(&mut ws.scratch);
-            let first = blocks.next();
-            let results = std::thread::scope(|scope| {
-                let handles: Vec<_> = blocks
-                    .map(|((z, out), sc)| scope.spawn(move || head.forward(z, z.len() / d, cand, n_a, out, sc)))
-                    .collect();
-                let mut results = Vec::with_capacity(threads);
-                if let Some(((z, out), sc)) = first {
-                    results.push(head.forward(z, z.len() / d, cand, n_a, out, sc));
-                }
-                for h in handles {
-                    // A panic in a scoring thread is a bug; re-raise it here.
-                    results.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
-                }
-                results
-            });
-            // The first error in block order.
-            results.into_iter().collect::<outcome_head::Result<Vec<()>>>()?;
-        }
-        mix.s.resize(n_a, 0.0);
-        mix.v.resize(n_a, 0.0);
-        success_moments(&mix.outputs, k, n_a, &mut mix.s, &mut mix.v);
-        Ok(())
+        score::score_on(&self.head, &self.cfg, &self.pool, m, latent, ws)
     }
 
     /// Counts the reject and builds its `/ob/reject` record (`kind` is
@@ -454,7 +284,6 @@ impl Engine {
         alpha_t: f64,
         latent: Option<(Gaussian, u32)>,
     ) {
-        self.generation += 1;
         let seq = msg.seq;
         let entry = Remembered {
             scene_id: msg.scene_id,
@@ -464,150 +293,109 @@ impl Engine {
             q_hat,
             alpha_t,
             feedback_seen: false,
-            generation: self.generation,
             action: msg.action,
             latent,
         };
         self.decisions.insert(seq, entry);
-        self.order.push_back((seq, self.generation));
-        while self.order.len() > self.cfg.node.decision_memory {
-            if let Some((old, generation)) = self.order.pop_front()
-                && self.decisions.get(&old).is_some_and(|e| e.generation == generation)
-            {
-                self.decisions.remove(&old);
-            }
-        }
     }
 
     fn sense_left(&self, scene: u64) -> u32 {
-        let used = self.scenes.get(&scene).map_or(0, |s| s.sense_used);
-        self.cfg.decision.sense_budget.saturating_sub(used)
-    }
-
-    /// The scene's state, created (and the oldest scene forgotten beyond
-    /// `node.decision_memory` scenes) when it has none.
-    fn scene_mut(&mut self, scene: u64) -> &mut SceneState {
-        if !self.scenes.contains_key(&scene) {
-            self.scene_order.push_back(scene);
-            while self.scene_order.len() > self.cfg.node.decision_memory {
-                if let Some(old) = self.scene_order.pop_front() {
-                    self.scenes.remove(&old);
-                }
-            }
-        }
-        self.scenes.entry(scene).or_default()
-    }
-
-    fn use_sense(&mut self, scene: u64, seq: u64) {
-        let state = self.scene_mut(scene);
-        state.sense_used += 1;
-        state.outstanding_sense = Some(seq);
-    }
-
-    /// Stores an assimilated probe; beyond `node.decision_memory` probes over
-    /// all scenes the oldest is forgotten.
-    fn store_probe(&mut self, scene: u64, probe: Probe) {
-        self.scene_mut(scene).probes.push_back(probe);
-        self.probe_order.push_back((scene, probe.decision_seq));
-        while self.probe_order.len() > self.cfg.node.decision_memory {
-            if let Some((old_scene, old_seq)) = self.probe_order.pop_front()
-                && let Some(state) = self.scenes.get_mut(&old_scene)
-                && state.probes.front().is_some_and(|p| p.decision_seq == old_seq)
-            {
-                state.probes.pop_front();
-            }
-        }
-    }
-
-    #[allow(clippy::too_many_arguments)] // one record field each
-    fn probe_record(
-        &self,
-        kind: &str,
-        seq: u64,
-        scene_id: u64,
-        probes: Vec<u64>,
-        prior: &Gaussian,
-        posterior: &Gaussian,
-        last: Option<&Assimilation>,
-        error: Option<String>,
-    ) -> ProbeRecord {
-        let p = &self.cfg.probe;
-        ProbeRecord {
-            kind: kind.into(),
-            seq,
-            scene_id,
-            probes,
-            seed: self.cfg.node.seed,
-            steps: p.steps,
-            samples: p.samples,
-            step_size: J32(p.step_size),
-            trust_radius: J32(p.trust_radius),
-            lambda: J32(p.tta().lambda),
-            prior_mu: j32s(&prior.mu),
-            prior_logvar: j32s(&prior.logvar),
-            mu: j32s(&posterior.mu),
-            logvar: j32s(&posterior.logvar),
-            losses: last.map(|a| a.losses.iter().map(|&l| J64(l)).collect()).unwrap_or_default(),
-            mean_shift: J64(last.map_or(0.0, |a| a.mean_shift)),
-            error,
-        }
-    }
-
-    /// One probe update (Eq. tta) from `prior`, ChaCha stream `decision_seq`
-    /// of the node seed; an error or a non-finite posterior is reported.
-    fn assimilate_one(&self, prior: &Gaussian, probe: &Probe) -> std::result::Result<Assimilation, String> {
-        let res = self
-            .head
-            .assimilate_probe(
-                prior,
-                &probe.action,
-                probe.outcome,
-                &self.cfg.probe.tta(),
-                self.cfg.node.seed,
-                probe.decision_seq,
-            )
-            .map_err(|e| e.to_string())?;
-        if !finite(&res.posterior) {
-            return Err(format!("probe {}: the posterior is not finite", probe.decision_seq));
-        }
-        Ok(res)
+        self.scenes.sense_left(scene, self.cfg.decision.sense_budget)
     }
 
     /// A new prior for the scene: its stored probes are assimilated again
     /// from it, in order, and the result persisted. `None` (and no persisted
     /// latent) when the scene has no stored probes.
     fn reassimilate(&mut self, m: &LatentMsg, prior: &Gaussian) -> Option<(ProbeRecord, Option<(Gaussian, u32)>)> {
-        let probes: Vec<Probe> = self.scenes.get(&m.scene_id).map(|s| s.probes.iter().copied().collect())?;
+        let probes: Vec<Probe> = self.scenes.get(m.scene_id).map(|s| s.probes.iter().copied().collect())?;
         if probes.is_empty() {
-            if let Some(state) = self.scenes.get_mut(&m.scene_id) {
+            if let Some(state) = self.scenes.get_mut(m.scene_id) {
                 state.persisted = None;
             }
             return None;
         }
-        let mut q = prior.clone();
-        let mut last = None;
-        let mut error = None;
-        for probe in &probes {
-            match self.assimilate_one(&q, probe) {
-                Ok(res) => {
-                    q = res.posterior.clone();
-                    last = Some(res);
-                }
-                Err(e) => {
-                    error = Some(e);
-                    break;
-                }
-            }
-        }
-        let persisted = error.is_none().then(|| (q.clone(), probes.len() as u32));
+        let chain = sensing::reassimilate(&self.head, &self.cfg, prior, &probes);
+        let persisted = chain.error.is_none().then(|| (chain.latent.clone(), probes.len() as u32));
         let seqs = probes.iter().map(|p| p.decision_seq).collect();
-        let shown = if error.is_none() { &q } else { prior };
-        let record = self.probe_record("reassimilated", m.seq, m.scene_id, seqs, prior, shown, last.as_ref(), error);
+        let shown = if chain.error.is_none() { &chain.latent } else { prior };
+        let record = sensing::probe_record(
+            &self.cfg,
+            "reassimilated",
+            m.seq,
+            m.scene_id,
+            seqs,
+            prior,
+            shown,
+            chain.last.as_ref(),
+            chain.error.clone(),
+        );
         self.counts.probe_updates += 1;
-        if let Some(state) = self.scenes.get_mut(&m.scene_id) {
+        if let Some(state) = self.scenes.get_mut(m.scene_id) {
             state.persisted = persisted.clone();
         }
         Some((record, persisted))
+    }
+
+    /// The `/ob/decision` record of one latent, the one place it is built:
+    /// from the published message, the verdict (with the reject code when
+    /// rejected), the filter level used, the RNG streams, and, for a decided
+    /// latent, what the decision computed. `sense_budget_left` is the
+    /// scene's after this decision.
+    #[allow(clippy::too_many_arguments)] // one record part each
+    fn decision_record(
+        &self,
+        m: &LatentMsg,
+        msg: &DecisionMsg,
+        verdict: Verdict,
+        reject: Option<RejectCode>,
+        filter: &Filter,
+        rng: RngRecord,
+        decided: Option<Decided<'_>>,
+    ) -> DecisionRecord {
+        let (candidates, cand, cand_s, cand_v, filtered, alpha, sense_response_to, latent_used) = match decided {
+            None => ("none", Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), None, None),
+            Some(d) => (
+                if d.scored.from_rho { "rho" } else { "message" },
+                if d.scored.from_rho { j32s(&d.scored.cand) } else { Vec::new() },
+                j32s(&d.scored.s),
+                j32s(&d.scored.v),
+                d.filtered.iter().map(|&j| j as u32).collect(),
+                j32s(d.alpha),
+                d.sense_response_to,
+                Some(d.latent_used),
+            ),
+        };
+        DecisionRecord {
+            seq: m.seq,
+            scene_id: m.scene_id,
+            stamp_ns: m.stamp_ns,
+            verdict: msg.verdict,
+            verdict_name: verdict.name().into(),
+            reject_code: msg.reject_code,
+            reject_name: reject.map(|c| c.name().into()),
+            action_index: msg.action_index,
+            viewpoint: msg.viewpoint,
+            n_filtered: msg.n_filtered,
+            n_cand: msg.n_cand,
+            action: j32s(&msg.action),
+            s: J32(msg.s),
+            v: J32(msg.v),
+            u: J32(msg.u),
+            q_hat: J64(filter.q_hat),
+            alpha_t: filter.alpha_t,
+            candidates: candidates.into(),
+            cand,
+            cand_s,
+            cand_v,
+            filtered,
+            sense_budget_left: self.sense_left(m.scene_id),
+            alpha,
+            sense_response_to,
+            latent_used,
+            rng,
+            payload: hex(bytes_of(msg)),
+            timing: DecisionTiming::default(),
+        }
     }
 
     /// The verdict-3 answer to a latent.
@@ -625,37 +413,7 @@ impl Engine {
         msg.n_cand = m.n_cand;
         self.counts.verdicts[Verdict::Rejected as usize] += 1;
         self.remember(&msg, Verdict::Rejected, filter.q_hat, filter.alpha_t, None);
-        let record = DecisionRecord {
-            seq: m.seq,
-            scene_id: m.scene_id,
-            stamp_ns: m.stamp_ns,
-            verdict: msg.verdict,
-            verdict_name: Verdict::Rejected.name().into(),
-            reject_code: msg.reject_code,
-            reject_name: Some(rej.code.name().into()),
-            action_index: -1,
-            viewpoint: -1,
-            n_filtered: 0,
-            n_cand: m.n_cand,
-            action: j32s(&msg.action),
-            s: J32(0.0),
-            v: J32(0.0),
-            u: J32(0.0),
-            q_hat: J64(filter.q_hat),
-            alpha_t: filter.alpha_t,
-            candidates: "none".into(),
-            cand: Vec::new(),
-            cand_s: Vec::new(),
-            cand_v: Vec::new(),
-            filtered: Vec::new(),
-            sense_budget_left: self.sense_left(m.scene_id),
-            alpha: Vec::new(),
-            sense_response_to: None,
-            latent_used: None,
-            rng,
-            payload: hex(bytes_of(&msg)),
-            timing: DecisionTiming::default(),
-        };
+        let record = self.decision_record(m, &msg, Verdict::Rejected, Some(rej.code), &filter, rng, None);
         let reject = self.reject_record("latent", m.seq, m.scene_id, rej);
         LatentOutcome { msg, record, reject: Some(reject), probe }
     }
@@ -705,7 +463,7 @@ impl Engine {
         let message = self.message_latent(m);
         let (latent, source, carried) = if m.flags & NEW_PRIOR != 0 {
             if sense_response_to.is_some()
-                && let Some(state) = self.scenes.get_mut(&m.scene_id)
+                && let Some(state) = self.scenes.get_mut(m.scene_id)
             {
                 state.outstanding_sense = None;
             }
@@ -720,7 +478,7 @@ impl Engine {
                 }
                 None => (message, "message", 0),
             }
-        } else if let Some(state) = self.scenes.get(&m.scene_id)
+        } else if let Some(state) = self.scenes.get(m.scene_id)
             && let Some((q, n)) = &state.persisted
         {
             (q.clone(), "persisted", *n)
@@ -731,7 +489,7 @@ impl Engine {
             scored
         } else {
             let mut ws = std::mem::take(&mut self.rescore);
-            let again = self.score_on(m, latent.clone(), &mut ws);
+            let again = score::score_on(&self.head, &self.cfg, &self.pool, m, latent.clone(), &mut ws);
             self.rescore = ws;
             again
         };
@@ -740,51 +498,35 @@ impl Engine {
         }
 
         let n = scored.s.len();
-        let u = (scored.v.iter().map(|&x| x as f64).sum::<f64>() / n as f64) as f32;
-        let s64: Vec<f64> = scored.s.iter().map(|&x| x as f64).collect();
-        // s is a mean of sigmoids, finite and in [0, 1]: accepts_unchecked applies.
-        let filtered: Vec<usize> = (0..n).filter(|&j| filter.accepts_unchecked(s64[j])).collect();
-        let lambda = self.cfg.decision.lambda;
-        let utility = |j: usize| s64[j] - lambda * scored.v[j] as f64;
-        let argmax = |set: &mut dyn Iterator<Item = usize>| {
-            let mut best: Option<usize> = None;
-            for j in set {
-                if best.is_none_or(|b| utility(j) > utility(b)) {
-                    best = Some(j);
-                }
-            }
-            best
-        };
-        // Sense (Algorithm 2): b* = argmax_b alpha_omega on the latent used.
+        // Algorithm 2's rule (rule.rs): U, the filtered set, sense / abstain / act.
+        let RuleOutcome { verdict, chosen, reported, filtered, u } = rule(&RuleInput {
+            s: &scored.s,
+            v: &scored.v,
+            filter: &filter,
+            lambda: self.cfg.decision.lambda,
+            tau_u: self.tau_u,
+            sense_budget_left: self.sense_left(m.scene_id),
+            acquisition: self.acquisition.is_some(),
+        });
+        // Sense: b* = argmax_b alpha_omega on the latent used (sensing.rs).
         let mut alpha = Vec::new();
         let mut viewpoint = None;
-        if let Some(acq) = &self.acquisition
-            && (u as f64) > self.cfg.decision.tau_u
-            && self.sense_left(m.scene_id) > 0
+        if verdict == Verdict::Sense
+            && let Some(acq) = &self.acquisition
         {
-            alpha = vec![0.0_f32; acq.n_viewpoints()];
-            let best = acq
-                .scores_into(&latent.mu, &latent.logvar, &mut alpha, &mut self.acq_scratch)
-                .map_err(|e| e.to_string())
-                .and_then(|()| argmax_first(&alpha).ok_or_else(|| format!("alpha_omega gave {alpha:?}")));
-            match best {
-                Ok(b) => viewpoint = Some(b),
+            match sensing::choose_viewpoint(acq, &mut self.acq_scratch, &latent) {
+                Ok((b, scores)) => {
+                    viewpoint = Some(b);
+                    alpha = scores;
+                }
                 Err(detail) => {
                     let rej = Reject { code: RejectCode::Internal, detail: format!("acquisition: {detail}") };
                     return self.reject_latent(m, msg, rej, filter, rng, probe);
                 }
             }
         }
-        let (verdict, chosen) = if viewpoint.is_some() {
-            (Verdict::Sense, None)
-        } else if filtered.is_empty() {
-            (Verdict::Abstain, None)
-        } else {
-            (Verdict::Act, argmax(&mut filtered.iter().copied()))
-        };
-        let reported = chosen.or_else(|| argmax(&mut (0..n)));
         if let Some(b) = viewpoint {
-            self.use_sense(m.scene_id, m.seq);
+            self.scenes.use_sense(m.scene_id, m.seq);
             msg.viewpoint = b as i32;
         }
         msg.verdict = verdict as u32;
@@ -808,37 +550,8 @@ impl Engine {
         };
         let keep = (verdict == Verdict::Act).then_some((latent, carried));
         self.remember(&msg, verdict, filter.q_hat, filter.alpha_t, keep);
-        let record = DecisionRecord {
-            seq: m.seq,
-            scene_id: m.scene_id,
-            stamp_ns: m.stamp_ns,
-            verdict: msg.verdict,
-            verdict_name: verdict.name().into(),
-            reject_code: 0,
-            reject_name: None,
-            action_index: msg.action_index,
-            viewpoint: msg.viewpoint,
-            n_filtered: msg.n_filtered,
-            n_cand: msg.n_cand,
-            action: j32s(&msg.action),
-            s: J32(msg.s),
-            v: J32(msg.v),
-            u: J32(u),
-            q_hat: J64(filter.q_hat),
-            alpha_t: filter.alpha_t,
-            candidates: if scored.from_rho { "rho" } else { "message" }.into(),
-            cand: if scored.from_rho { j32s(&scored.cand) } else { Vec::new() },
-            cand_s: j32s(&scored.s),
-            cand_v: j32s(&scored.v),
-            filtered: filtered.iter().map(|&j| j as u32).collect(),
-            sense_budget_left: self.sense_left(m.scene_id),
-            alpha: j32s(&alpha),
-            sense_response_to,
-            latent_used: Some(latent_used),
-            rng,
-            payload: hex(bytes_of(&msg)),
-            timing: DecisionTiming::default(),
-        };
+        let decided = Decided { scored: &scored, filtered: &filtered, alpha: &alpha, sense_response_to, latent_used };
+        let record = self.decision_record(m, &msg, verdict, None, &filter, rng, Some(decided));
         LatentOutcome { msg, record, reject: None, probe }
     }
 
@@ -850,15 +563,7 @@ impl Engine {
 
     fn feedback_check(&self, f: &FeedbackMsg) -> std::result::Result<Remembered, Reject> {
         let reject = |code, detail: String| Err(Reject { code, detail });
-        if f.success > 1 {
-            return reject(RejectCode::FeedbackBadSuccess, format!("success = {}", f.success));
-        }
-        if !(f.margin.is_finite() && f.slip.is_finite()) {
-            return reject(RejectCode::FeedbackNonFinite, format!("margin = {}, slip = {}", f.margin, f.slip));
-        }
-        if f.slip < 0.0 {
-            return reject(RejectCode::FeedbackNegativeSlip, format!("slip = {}", f.slip));
-        }
+        check::feedback_values(f)?;
         let probe = f.flags & FEEDBACK_FLAG_PROBE != 0;
         let Some(entry) = self.decisions.get(&f.decision_seq).cloned() else {
             return reject(
@@ -960,9 +665,10 @@ impl Engine {
         };
         self.counts.probe_updates += 1;
         let seqs = vec![f.decision_seq];
-        match self.assimilate_one(&prior, &probe) {
+        match sensing::assimilate_one(&self.head, &self.cfg, &prior, &probe) {
             Ok(res) => {
-                let record = self.probe_record(
+                let record = sensing::probe_record(
+                    &self.cfg,
                     "probe",
                     f.decision_seq,
                     f.scene_id,
@@ -972,11 +678,12 @@ impl Engine {
                     Some(&res),
                     None,
                 );
-                self.store_probe(f.scene_id, probe);
-                self.scene_mut(f.scene_id).persisted = Some((res.posterior, carried + 1));
+                self.scenes.store_probe(f.scene_id, probe);
+                self.scenes.scene_mut(f.scene_id).persisted = Some((res.posterior, carried + 1));
                 Some(Box::new(record))
             }
-            Err(e) => Some(Box::new(self.probe_record(
+            Err(e) => Some(Box::new(sensing::probe_record(
+                &self.cfg,
                 "probe",
                 f.decision_seq,
                 f.scene_id,

@@ -22,10 +22,10 @@
 use std::path::Path;
 
 use crate::bundle::{Bundle, CALIBRATION};
+use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::error::{Error, Result};
 use crate::harness::{manifest, safetensors, weights, write_bundle};
-use crate::ipc::monotonic_ns;
 use crate::msg::{
     DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_REENCODED, LATENT_FLAG_SENSE_RESPONSE, LatentMsg,
     Verdict,
@@ -98,7 +98,7 @@ pub fn config(log: &Path) -> NodeConfig {
     cfg.node.flush_every = 64;
     cfg.decision.k = 8;
     cfg.decision.n_a = 6;
-    cfg.decision.tau_u = 0.02;
+    cfg.decision.tau_u = crate::config::TauU::Value(0.02);
     cfg.decision.n_viewpoints = N_VIEWPOINTS as u32;
     cfg.probe.steps = 3;
     cfg.probe.samples = 8;

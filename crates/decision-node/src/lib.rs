@@ -3,6 +3,8 @@
 
 pub mod bench;
 pub mod bundle;
+pub mod check;
+pub mod clock;
 pub mod config;
 pub mod decide;
 pub mod error;
@@ -12,11 +14,16 @@ pub mod ipc;
 pub mod log;
 pub mod logger;
 pub mod msg;
+pub mod pool;
 pub mod record;
 pub mod replay;
 pub mod rng;
+pub mod rule;
+pub mod score;
+pub mod sensing;
 pub mod session;
 pub mod soak;
+pub mod store;
 
 pub use bundle::Bundle;
 pub use config::NodeConfig;
