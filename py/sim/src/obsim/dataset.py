@@ -36,8 +36,8 @@ def check_corpus_version(manifest: dict[str, Any], path: Path) -> None:
     found = manifest.get("corpus_version", 1)
     if found != CORPUS_VERSION:
         raise DatasetError(
-            f"{path}: corpus_version {found}, this obsim reads {CORPUS_VERSION} (the corpus changed meaning: "
-            "centre of mass, rho/nu and labels; see docs/dataset.md); regenerate it with `obsim generate`"
+            f"{path}: corpus_version {found}, this obsim reads {CORPUS_VERSION} (the corpus changed "
+            "meaning; docs/dataset.md lists each version); remove the folder and run `obsim generate`"
         )
 
 

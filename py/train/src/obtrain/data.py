@@ -246,7 +246,7 @@ def load_dataset(root: Path, folds: tuple[str, ...] = FOLDS) -> Dataset:
     if "simulator" in manifest and manifest.get("corpus_version", 1) != CORPUS_VERSION:
         raise DatasetError(
             f"{mpath}: corpus_version {manifest.get('corpus_version', 1)}, obtrain reads {CORPUS_VERSION} "
-            "(the corpus changed meaning: centre of mass, rho/nu and labels; docs/dataset.md); regenerate it"
+            "(the corpus changed meaning; docs/dataset.md lists each version); remove it and regenerate"
         )
     loaded = {name: read_fold(root, name) for name in folds}
     return Dataset(root=root, manifest=manifest, manifest_hash=hashlib.sha256(raw).hexdigest(), folds=loaded)
