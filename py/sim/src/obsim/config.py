@@ -187,30 +187,29 @@ def _check_number(path: str, key: str, value: Any, kind: type) -> Any:
     raise ConfigError(f"{path}: key '{key}' has an unsupported type")
 
 
-def _read_float_table(path: str, name: str, table: Any, keys: tuple[str, ...]) -> dict[str, float]:
-    """A table with exactly the keys ``keys``, each a finite number."""
+def _check_table(path: str, name: str, table: Any, keys: Any) -> None:
+    """``table`` is a table holding exactly ``keys`` (unknown and missing keys named ``name.key``)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: '{name}' must be a table")
     for key in table:
         if key not in keys:
-            raise ConfigError(f"{path}: unknown key '{name}.{key}' (known: {', '.join(keys)})")
+            raise ConfigError(f"{path}: unknown key '{name}.{key}' (known: {', '.join(sorted(keys))})")
     for key in keys:
         if key not in table:
             raise ConfigError(f"{path}: missing key '{name}.{key}'")
+
+
+def _read_float_table(path: str, name: str, table: Any, keys: tuple[str, ...]) -> dict[str, float]:
+    """A table with exactly the keys ``keys``, each a finite number."""
+    _check_table(path, name, table, keys)
     return {key: _check_number(path, f"{name}.{key}", table[key], float) for key in keys}
 
 
 def _read_section(path: str, name: str, table: Any, cls: type[Any]) -> Any:
-    if not isinstance(table, dict):
-        raise ConfigError(f"{path}: '{name}' must be a table")
     known = {f.name: f for f in fields(cls)}
-    for key in table:
-        if key not in known:
-            raise ConfigError(f"{path}: unknown key '{name}.{key}' (known: {', '.join(sorted(known))})")
+    _check_table(path, name, table, known)
     values: dict[str, Any] = {}
     for key, f in known.items():
-        if key not in table:
-            raise ConfigError(f"{path}: missing key '{name}.{key}'")
         kind = {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type))
         if str(f.type) == "dict[str, float]":
             values[key] = _read_float_table(path, f"{name}.{key}", table[key], MATERIALS)
@@ -302,15 +301,7 @@ def load_config(path: str | Path) -> SimConfig:
         if key not in raw:
             raise ConfigError(f"{spath}: missing table or key '{key}'")
     ds = raw["dataset"]
-    if not isinstance(ds, dict):
-        raise ConfigError(f"{spath}: 'dataset' must be a table")
-    ds_keys = {"seed", "folds", "shard_size", "object_sampling", "compress"}
-    for key in ds:
-        if key not in ds_keys:
-            raise ConfigError(f"{spath}: unknown key 'dataset.{key}' (known: {', '.join(sorted(ds_keys))})")
-    for key in ds_keys:
-        if key not in ds:
-            raise ConfigError(f"{spath}: missing key 'dataset.{key}'")
+    _check_table(spath, "dataset", ds, {"seed", "folds", "shard_size", "object_sampling", "compress"})
     folds_raw = ds["folds"]
     if not isinstance(folds_raw, dict):
         raise ConfigError(f"{spath}: 'dataset.folds' must be a table")
