@@ -734,7 +734,7 @@ pub fn acquisition_json(fx: &Fixture, data: &[u8]) {
     let mut out = vec![0.0_f32; acq.n_viewpoints()];
     let mut scratch = outcome_head::AcquisitionScratch::default();
     if acq.scores_into(&mu, &logvar, &mut out, &mut scratch).is_ok() {
-        let best = outcome_head::argmax_first(&out);
+        let best = acq.choose(&out);
         assert!(best.is_none_or(|b| b < acq.n_viewpoints()));
     }
 }

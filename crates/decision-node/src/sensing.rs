@@ -7,7 +7,7 @@
 //! `/ob/probe` record. The engine ([`crate::decide`]) keeps the state these
 //! read and write ([`crate::store::Scenes`]).
 
-use outcome_head::{Acquisition, AcquisitionScratch, Assimilation, Gaussian, Head, argmax_first};
+use outcome_head::{Acquisition, AcquisitionScratch, Assimilation, Gaussian, Head};
 
 use crate::config::NodeConfig;
 use crate::record::{J32, J64, ProbeRecord, j32s};
@@ -18,7 +18,8 @@ fn finite(g: &Gaussian) -> bool {
 }
 
 /// The sense verdict's viewpoint: alpha_omega(mu, logvar, b) for every b on
-/// `latent`, and the first argmax.
+/// `latent`, and the first argmax over the viewpoints other than the
+/// regressor's first view ([`Acquisition::choose`]).
 ///
 /// # Errors
 /// What went wrong (the engine rejects the latent with `internal`).
@@ -29,7 +30,7 @@ pub fn choose_viewpoint(
 ) -> Result<(usize, Vec<f32>), String> {
     let mut alpha = vec![0.0_f32; acq.n_viewpoints()];
     acq.scores_into(&latent.mu, &latent.logvar, &mut alpha, scratch).map_err(|e| e.to_string())?;
-    let b = argmax_first(&alpha).ok_or_else(|| format!("alpha_omega gave {alpha:?}"))?;
+    let b = acq.choose(&alpha).ok_or_else(|| format!("alpha_omega gave {alpha:?}"))?;
     Ok((b, alpha))
 }
 

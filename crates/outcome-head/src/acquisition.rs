@@ -58,6 +58,12 @@ pub struct AcquisitionSpec {
     pub target: String,
     /// Hash of the training configuration that produced the regressor.
     pub config_hash: String,
+    /// The ring camera of the first view the regressor was trained from
+    /// (`first_view` of `obtrain acquisition`). Re-fusing it gains nothing,
+    /// so [`Acquisition::choose`] never picks it. Absent in files written
+    /// before it existed (then every viewpoint is a candidate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub first_view: Option<usize>,
 }
 
 impl AcquisitionSpec {
@@ -100,6 +106,11 @@ impl AcquisitionSpec {
         }
         if self.target != ACQ_TARGET {
             return Err(bad("target", format!("must be {ACQ_TARGET:?}, found {:?}", self.target)));
+        }
+        if let Some(v) = self.first_view
+            && v >= self.n_viewpoints
+        {
+            return Err(bad("first_view", format!("{v} is not one of the {} viewpoints", self.n_viewpoints)));
         }
         Ok(())
     }
@@ -288,10 +299,25 @@ impl Acquisition {
         Ok(out)
     }
 
-    /// `b* = argmax_b alpha_omega(mu, logvar, b)` and the scores.
+    /// `b* = argmax_b alpha_omega(mu, logvar, b)` over the viewpoints other
+    /// than the spec's `first_view` (all of them when it is absent or the
+    /// ring has one viewpoint), the smallest index among ties; `None` when
+    /// no candidate score is finite.
+    pub fn choose(&self, scores: &[f32]) -> Option<usize> {
+        let skip = self.spec.first_view.filter(|_| scores.len() > 1);
+        let mut best: Option<usize> = None;
+        for (i, &x) in scores.iter().enumerate() {
+            if Some(i) != skip && x.is_finite() && best.is_none_or(|b| x > scores[b]) {
+                best = Some(i);
+            }
+        }
+        best
+    }
+
+    /// [`Acquisition::choose`] on the scores of `(mu, logvar)`, and the scores.
     pub fn best_viewpoint(&self, mu: &[f32], logvar: &[f32]) -> Result<(usize, Vec<f32>)> {
         let scores = self.scores(mu, logvar)?;
-        let b = argmax_first(&scores).ok_or_else(|| Error::InvalidArgument {
+        let b = self.choose(&scores).ok_or_else(|| Error::InvalidArgument {
             name: "scores",
             message: format!("no finite acquisition score among {scores:?}"),
         })?;
@@ -358,6 +384,7 @@ mod tests {
                 input: ACQ_INPUT.iter().map(|s| s.to_string()).collect(),
                 target: ACQ_TARGET.into(),
                 config_hash: "0".repeat(64),
+                first_view: None,
             };
             let mut state = 17_u64;
             let tensors = spec
@@ -496,6 +523,28 @@ mod tests {
             acq.scores_into(&mu, &logvar, &mut [0.0; 2], &mut scratch),
             Err(Error::InputShape { name: "out", .. })
         ));
+    }
+
+    #[test]
+    fn the_first_view_is_never_chosen() {
+        // fusion_inside_encoder, extended (issue 15): re-fusing the current view gains
+        // nothing (docs/sensing.md), so the argmax runs over the other viewpoints.
+        let mut f = Fixture::new("first-view", 4, 5, vec![8]);
+        let scores = [0.1_f32, 0.9, 0.3, 0.9, 0.2];
+        assert_eq!(Acquisition::load(&f.dir).unwrap().choose(&scores), Some(1));
+        f.spec.first_view = Some(1);
+        f.write();
+        let acq = Acquisition::load(&f.dir).unwrap();
+        assert_eq!(acq.choose(&scores), Some(3));
+        assert_eq!(acq.choose(&[f32::NAN, 1.0, f32::NAN, f32::NAN, f32::NAN]), None);
+        for seed in 0..32 {
+            let (mu, logvar) = latent(4, seed);
+            assert_ne!(acq.best_viewpoint(&mu, &logvar).unwrap().0, 1);
+        }
+        f.spec.first_view = Some(5);
+        f.write();
+        let e = load_err(&f).to_string();
+        assert!(e.contains("first_view") && e.contains("5 is not one of the 5 viewpoints"), "{e}");
     }
 
     fn load_err(f: &Fixture) -> Error {

@@ -160,6 +160,13 @@ def test_cli_on_a_tiny_mujoco_corpus(tiny_corpus: Path, tmp_path: Path) -> None:
     assert rust.n_viewpoints == 8 and rust.latent_dim == 64
     manifest = json.loads((bundle / "manifest.json").read_text())
     assert {"acquisition.json", "acquisition.safetensors"} <= set(manifest["files"])
+    # fusion_inside_encoder, extended (issue 15): the first view is recorded and never chosen.
+    assert json.loads((bundle / "acquisition.json").read_text())["first_view"] == 0
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        mu = rng.standard_normal(64).astype(np.float32)
+        logvar = (rng.standard_normal(64) - 1.0).astype(np.float32)
+        assert rust.best_viewpoint(mu, logvar) != 0
     # The targets: re-fusing ring view 0 with itself gains nothing; gains keep their sign.
     ts = training_set(bundle, data, load_acquisition_config(cfg))
     assert ts.ig.shape == (6, 8)

@@ -132,7 +132,10 @@ def rows(mu: torch.Tensor, logvar: torch.Tensor, n_viewpoints: int) -> torch.Ten
     return torch.cat([lat, eye[None].expand(b, -1, -1)], dim=2).reshape(b * n_viewpoints, -1)
 
 
-def acquisition_spec(net: AcquisitionNet, chash: str) -> dict[str, Any]:
+def acquisition_spec(net: AcquisitionNet, chash: str, first_view: int | None = None) -> dict[str, Any]:
+    """``acquisition.json``; ``first_view`` (the ring camera of ``o_0`` in training) is written when
+    known: re-fusing it gains nothing, so the Rust choice never picks it (docs/sensing.md)."""
+    extra = {} if first_view is None else {"first_view": int(first_view)}
     return {
         "schema_version": ACQUISITION_SCHEMA_VERSION,
         "latent_dim": net.latent_dim,
@@ -142,14 +145,18 @@ def acquisition_spec(net: AcquisitionNet, chash: str) -> dict[str, Any]:
         "input": ["mu", "logvar", "viewpoint_one_hot"],
         "target": "ig_true",
         "config_hash": chash,
+        **extra,
     }
 
 
-def export_acquisition(net: AcquisitionNet, bundle: Path, chash: str) -> dict[str, Any]:
+def export_acquisition(
+    net: AcquisitionNet, bundle: Path, chash: str, first_view: int | None = None
+) -> dict[str, Any]:
     """Writes the two acquisition files into ``bundle`` and refreshes its manifest (dataset hash kept)."""
     tensors = {n: p.detach().to(torch.float32).cpu().contiguous() for n, p in net.named_parameters()}
     save_file(tensors, str(bundle / ACQ_TENSORS))
-    (bundle / ACQ_SPEC).write_text(json.dumps(acquisition_spec(net, chash), indent=2) + "\n")
+    spec = acquisition_spec(net, chash, first_view)
+    (bundle / ACQ_SPEC).write_text(json.dumps(spec, indent=2) + "\n")
     old = bundle / MANIFEST
     dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
     return write_manifest(bundle, dataset_hash)
@@ -243,7 +250,7 @@ def train_and_export(bundle: Path, data: Path, config: AcquisitionConfig) -> Acq
     ts = training_set(bundle, data, config)
     net, report = fit_acquisition(ts, config)
     chash = config_hash({"acquisition": config.to_dict(), "dataset_manifest_hash": ts.dataset_manifest_hash})
-    manifest = export_acquisition(net, bundle, chash)
+    manifest = export_acquisition(net, bundle, chash, config.first_view)
     report.update(config=config.to_dict(), config_hash=chash, files=sorted(manifest["files"]))
     return AcquisitionResult(net, report)
 
