@@ -21,11 +21,11 @@
 
 use std::path::Path;
 
-use crate::bundle::{Bundle, CALIBRATION};
+use crate::bundle::Bundle;
 use crate::clock::monotonic_ns;
 use crate::config::NodeConfig;
 use crate::error::{Error, Result};
-use crate::harness::{manifest, safetensors, weights, write_bundle};
+use crate::harness::{generated_bundle, manifest, write_bundle};
 use crate::msg::{
     DecisionMsg, FEEDBACK_FLAG_PROBE, FeedbackMsg, LATENT_FLAG_REENCODED, LATENT_FLAG_SENSE_RESPONSE, LatentMsg,
     Verdict,
@@ -71,20 +71,7 @@ pub fn acquisition_spec_json() -> String {
 /// # Errors
 /// When the crates refuse the generated layout (a bug of this function).
 pub fn bundle_files() -> Result<Vec<(String, Vec<u8>)>> {
-    let head = head_json();
-    let spec = outcome_head::bundle::parse_spec(Path::new("head.json"), head.as_bytes())?;
-    let acq = acquisition_spec_json();
-    let acq_spec = outcome_head::acquisition::parse_acquisition_spec(Path::new("acquisition.json"), acq.as_bytes())
-        .map_err(Error::Acquisition)?;
-    let scores: Vec<f64> = (0..60).map(|i| 0.6 * f64::from(i) / 60.0).collect();
-    let cal = conformal::Calibration::from_scores(conformal::Protocol::OnePerScene, scores, 0.2)?;
-    let mut files = vec![
-        ("head.json".into(), head.into_bytes()),
-        ("head.safetensors".into(), safetensors(&weights(&spec.tensor_shapes(), 0x901d_0001))),
-        ("acquisition.json".into(), acq.into_bytes()),
-        ("acquisition.safetensors".into(), safetensors(&weights(&acq_spec.tensor_shapes(), 0x901d_0002))),
-        (CALIBRATION.into(), cal.to_json_string().into_bytes()),
-    ];
+    let mut files = generated_bundle(head_json(), acquisition_spec_json(), (60, 0.6), (0x901d_0001, 0x901d_0002))?;
     let m = manifest(&files);
     files.push((outcome_head::bundle::MANIFEST.into(), m));
     Ok(files)

@@ -123,18 +123,31 @@ pub fn manifest(files: &[(String, Vec<u8>)]) -> Vec<u8> {
 /// # Errors
 /// When the crates refuse the generated layout (a bug of this function).
 pub fn bundle_files() -> Result<Vec<(String, Vec<u8>)>> {
-    let head = head_json();
+    generated_bundle(head_json(), acquisition_spec_json(), (40, 0.5), (0x5eed_0001, 0x5eed_0002))
+}
+
+/// A generated bundle's files without the manifest: `head` and `acq` (JSON)
+/// with weights from the seeds `(head, acquisition)` of [`weights`], and a
+/// one-per-scene calibration at alpha 0.2 of `n` scores evenly in `[0, max)`.
+///
+/// # Errors
+/// When the crates refuse the generated layout (a bug of the caller).
+pub fn generated_bundle(
+    head: String,
+    acq: String,
+    (n, max): (u32, f64),
+    (head_seed, acq_seed): (u64, u64),
+) -> Result<Vec<(String, Vec<u8>)>> {
     let spec = outcome_head::bundle::parse_spec(Path::new("head.json"), head.as_bytes())?;
-    let acq = acquisition_spec_json();
     let acq_spec = outcome_head::acquisition::parse_acquisition_spec(Path::new("acquisition.json"), acq.as_bytes())
         .map_err(Error::Acquisition)?;
-    let scores: Vec<f64> = (0..40).map(|i| 0.5 * f64::from(i) / 40.0).collect();
+    let scores: Vec<f64> = (0..n).map(|i| max * f64::from(i) / f64::from(n)).collect();
     let cal = conformal::Calibration::from_scores(conformal::Protocol::OnePerScene, scores, 0.2)?;
     Ok(vec![
         ("head.json".into(), head.into_bytes()),
-        ("head.safetensors".into(), safetensors(&weights(&spec.tensor_shapes(), 0x5eed_0001))),
+        ("head.safetensors".into(), safetensors(&weights(&spec.tensor_shapes(), head_seed))),
         ("acquisition.json".into(), acq.into_bytes()),
-        ("acquisition.safetensors".into(), safetensors(&weights(&acq_spec.tensor_shapes(), 0x5eed_0002))),
+        ("acquisition.safetensors".into(), safetensors(&weights(&acq_spec.tensor_shapes(), acq_seed))),
         (CALIBRATION.into(), cal.to_json_string().into_bytes()),
     ])
 }

@@ -304,14 +304,7 @@ impl Acquisition {
     /// ring has one viewpoint), the smallest index among ties; `None` when
     /// no candidate score is finite.
     pub fn choose(&self, scores: &[f32]) -> Option<usize> {
-        let skip = self.spec.first_view.filter(|_| scores.len() > 1);
-        let mut best: Option<usize> = None;
-        for (i, &x) in scores.iter().enumerate() {
-            if Some(i) != skip && x.is_finite() && best.is_none_or(|b| x > scores[b]) {
-                best = Some(i);
-            }
-        }
-        best
+        argmax_first_except(scores, self.spec.first_view.filter(|_| scores.len() > 1))
     }
 
     /// [`Acquisition::choose`] on the scores of `(mu, logvar)`, and the scores.
@@ -328,9 +321,14 @@ impl Acquisition {
 /// The index of the largest finite value, the smallest index among ties;
 /// `None` when no value is finite.
 pub fn argmax_first(values: &[f32]) -> Option<usize> {
+    argmax_first_except(values, None)
+}
+
+/// [`argmax_first`] over every index but `skip`.
+fn argmax_first_except(values: &[f32], skip: Option<usize>) -> Option<usize> {
     let mut best: Option<usize> = None;
     for (i, &x) in values.iter().enumerate() {
-        if x.is_finite() && best.is_none_or(|b| x > values[b]) {
+        if Some(i) != skip && x.is_finite() && best.is_none_or(|b| x > values[b]) {
             best = Some(i);
         }
     }

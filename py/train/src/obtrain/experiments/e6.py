@@ -100,10 +100,14 @@ def acquisition_bundle(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> 
     return copy, {"trained_by_e6": True, "bundle": str(copy), **report}
 
 
-def training_view_subsets(bundle: Path) -> str:
-    """The ``[train] view_subsets`` rule the bundle's encoder was trained with (``encoder.json``)."""
+def encoder_training(bundle: Path) -> dict[str, Any]:
+    """The bundle encoder's ``[train] view_subsets`` rule ("fixed" for bundles written before the
+    option) and its fusion, from one read of ``encoder.json``."""
     spec = json.loads((bundle / "encoder.json").read_text())
-    return str(spec.get("training_view_subsets", "fixed"))
+    return {
+        "encoder_training_view_subsets": str(spec.get("training_view_subsets", "fixed")),
+        "encoder_fusion": spec.get("fusion"),
+    }
 
 
 def random_views(n_scenes: int, n_views: int, first: int, seed: int) -> IntArray:
@@ -318,8 +322,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         "bundle": str(bundle),
         "config": cfg.to_dict(),
         "acquisition": acq_info,
-        "encoder_training_view_subsets": training_view_subsets(bundle),
-        "encoder_fusion": json.loads((bundle / "encoder.json").read_text()).get("fusion"),
+        **encoder_training(bundle),
         "active_perception": res,
         "probe_update": probe,
         "probe_unavailable": None if probe is not None else "no synthetic_data/synthetic_run given",
