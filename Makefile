@@ -95,11 +95,11 @@ demo: setup
 	$(VENV)/bin/obtrain fit --data $(DEMO)/corpus --config configs/train/demo.toml --out $(DEMO)/run \
 	  --threads 2 --no-progress
 	$(VENV)/bin/obtrain export --run $(DEMO)/run --out $(DEMO)/bundle
-	$(VENV)/bin/obtrain calibrate --bundle $(DEMO)/bundle --data $(DEMO)/corpus --protocol selected-action \
-	  --alpha 0.2
 	$(VENV)/bin/obtrain acquisition --bundle $(DEMO)/bundle --data $(DEMO)/corpus --threads 2
 	$(VENV)/bin/obtrain sense-threshold --bundle $(DEMO)/bundle --data $(DEMO)/corpus --quantile 0.9 \
 	  --node-config configs/node.toml --out $(DEMO)/node.toml
+	$(VENV)/bin/obtrain calibrate --bundle $(DEMO)/bundle --data $(DEMO)/corpus --protocol selected-action \
+	  --alpha 0.2 --views policy
 	rm -f $(DEMO)/decisions.mcap
 	$(VENV)/bin/obsim closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
 	  --scenes $(DEMO_SCENES) --seed 0 --spawn-node target/release/decision-node \
@@ -108,6 +108,14 @@ demo: setup
 	target/release/decision-node inspect $(DEMO)/decisions.mcap | tee -a $(DEMO)/summary.txt
 	target/release/decision-node replay $(DEMO)/decisions.mcap --bundle $(DEMO)/bundle | tee -a $(DEMO)/summary.txt
 	$(PY) -m obsim.demo_plots $(DEMO)/closed_loop.json $(DEMO)
+	sed 's/^sense_budget = .*/sense_budget = 0/' $(DEMO)/node.toml > $(DEMO)/node-nosense.toml
+	rm -f $(DEMO)/nosense.mcap
+	$(VENV)/bin/obsim closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
+	  --scenes $(DEMO_SCENES) --seed 0 --spawn-node target/release/decision-node \
+	  --node-config $(DEMO)/node-nosense.toml --node-log $(DEMO)/nosense.mcap \
+	  --out $(DEMO)/closed_loop_nosense.json --quiet > $(DEMO)/summary-nosense.txt
+	$(VENV)/bin/obsim compare-sensing $(DEMO)/closed_loop.json $(DEMO)/closed_loop_nosense.json \
+	  --out $(DEMO)/compare_sensing.json | tee -a $(DEMO)/summary.txt
 
 STUDY_SMALL := runs/study-small
 

@@ -1,11 +1,13 @@
 """The demo pipeline cut down (issue 14): every step `make demo` runs, on the tiny sim
 config (13 scenes) with the tiny training config (2 epochs), and a 4-scene closed loop:
-generate, fit, export, calibrate (selected-action, alpha 0.5: the 2-scene calibration fold),
-acquisition, sense-threshold (the node config copy with tau_u), closed loop against a spawned
-node, inspect, replay. Checks the summary's keys (the always-act counterfactual beside success
-when acting; every stage of the stage table, which is printed), that the node config copy
-differs from configs/node.toml only in tau_u, and that replay is identical. No outcome value is
-asserted: the model is too small for one."""
+generate, fit, export, acquisition, sense-threshold (the node config copy with tau_u),
+calibrate (selected-action, alpha 0.5: the 2-scene calibration fold, on the deployed view
+sets), closed loop against a spawned node, inspect, replay, the closed loop again with
+sensing off and the paired comparison. Checks the summary's keys (the always-act
+counterfactual beside success when acting; every stage of the stage table, which is
+printed), that the node config copy differs from configs/node.toml only in tau_u, that
+replay is identical, and that the comparison's counts add up to the two summaries. No
+outcome value is asserted: the model is too small for one."""
 
 from __future__ import annotations
 
@@ -55,9 +57,6 @@ def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
     fit = ["--data", str(corpus), "--config", "configs/train/tiny.toml", "--out", str(run)]
     _run([*py, "obtrain.cli", "fit", *fit, "--threads", "1", "--no-progress"], env)
     _run([*py, "obtrain.cli", "export", "--run", str(run), "--out", str(bundle)], env)
-    # the tiny config's calibration fold has 2 scenes: alpha 0.5 is the smallest level it allows
-    cal = ["--protocol", "selected-action", "--alpha", "0.5"]
-    _run([*py, "obtrain.cli", "calibrate", "--bundle", str(bundle), "--data", str(corpus), *cal], env)
     _run(
         [*py, "obtrain.cli", "acquisition", "--bundle", str(bundle), "--data", str(corpus), "--threads", "1"],
         env,
@@ -78,6 +77,11 @@ def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
     copy = node_cfg.read_text().splitlines()
     changed = [(a, b) for a, b in zip(base, copy, strict=True) if a != b]
     assert len(changed) == 1 and changed[0][1] == f"tau_u = {got['tau_u']!r}"
+    # calibrated on the view sets the node decides on (first view, plus alpha_omega's where
+    # U > tau_u), as `make demo` does; the tiny config's calibration fold has 2 scenes: alpha 0.5
+    # is the smallest level it allows
+    cal = ["--protocol", "selected-action", "--alpha", "0.5", "--views", "policy"]
+    _run([*py, "obtrain.cli", "calibrate", "--bundle", str(bundle), "--data", str(corpus), *cal], env)
 
     log, result = tmp_path / "decisions.mcap", tmp_path / "closed_loop.json"
     loop = ["--bundle", str(bundle), "--config", sim, "--scenes", str(SCENES), "--seed", "0"]
@@ -101,3 +105,36 @@ def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
     assert "complete" in inspect
     replay = _run([str(node_bin), "replay", str(log), "--bundle", str(bundle)], env)
     assert "replay identical" in replay, replay
+
+    # Sensing off on the same scenes (the node config with sense_budget = 0, as `make demo` does)
+    # and the paired comparison (docs/sensing.md, "Sensing on and off in the closed loop").
+    off_cfg = tmp_path / "node-nosense.toml"
+    text = node_cfg.read_text()
+    assert text.count("sense_budget = 1") == 1
+    off_cfg.write_text(text.replace("sense_budget = 1", "sense_budget = 0"))
+    off_result, off_log = tmp_path / "closed_loop_nosense.json", tmp_path / "nosense.mcap"
+    node_off = ["--spawn-node", str(node_bin), "--node-config", str(off_cfg), "--node-log", str(off_log)]
+    _run([*py, "obsim.cli", "closed-loop", *loop, *node_off, "--out", str(off_result), "--quiet"], env)
+    cmp_out = tmp_path / "compare.json"
+    printed = _run(
+        [*py, "obsim.cli", "compare-sensing", str(result), str(off_result), "--out", str(cmp_out)], env
+    )
+    cmp = json.loads(cmp_out.read_text())
+    on_s, off_s = summary, json.loads(off_result.read_text())["summary"]
+    assert off_s["sense_count"] == 0 and cmp["scenes"] == SCENES
+    assert cmp["sensing_on"]["scenes_sensed"] == on_s["scenes_sensed"]
+    assert (
+        cmp["sensing_on"]["act_rate"] == on_s["act_rate"]
+        and cmp["sensing_off"]["act_rate"] == off_s["act_rate"]
+    )
+    diff = cmp["difference_on_minus_off"]["act_rate"]["value"]
+    assert abs(diff - (on_s["act_rate"] - off_s["act_rate"])) < 1e-12
+    ss = cmp["sensed_scenes"]
+    parts = (
+        ss["act_in_both"]
+        + ss["abstain_in_both"]
+        + ss["act_only_with_sensing"]
+        + ss["act_only_without_sensing"]
+    )
+    assert parts == ss["n"] == on_s["scenes_sensed"]
+    assert f"sensing on vs off: {SCENES} scenes" in printed

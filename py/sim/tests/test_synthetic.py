@@ -91,3 +91,55 @@ def test_success_rate_is_not_degenerate(tmp_path: Path) -> None:
     assert abs(p.mean() - 0.20) < 0.03
     both = (d["success"].sum(1) > 0) & (d["success"].sum(1) < 8)
     assert both.mean() > 0.5
+
+
+def test_ring_oracle_writes_the_per_point_bytes(tmp_path: Path) -> None:
+    """The ring variant (``--views 8``): V vector views per point, the batched generator equal to
+    sample_point key by key, and the manifest naming the observation model."""
+    out = tmp_path / "ring"
+    rc = main(["synthetic", "--out", str(out), "--views", "8", "--train", "12", "--val", "0",
+               "--cal", "0", "--test", "5", "--candidates", "3", "--seed", "4"])  # fmt: skip
+    assert rc == 0
+    man = load_manifest(out, verify=True)
+    assert man["views"] == 8 and man["observation"]["model"] == "ring"
+    mats = synthetic.ring_matrices(8)
+    for f, name in ((0, "train"), (3, "test")):
+        d = load_fold(out, name)
+        assert d["obs"].shape == (len(d["state"]), 8, 24)
+        for i in (0, len(d["state"]) - 1):
+            ref = synthetic.sample_point(np.random.default_rng(np.random.SeedSequence([4, f, i])), 3, mats, 8)
+            for key, value in ref.items():
+                assert d[key][i].tobytes() == value.tobytes(), (name, i, key)
+    # a camera sees the coordinate it faces best and the one behind it least
+    w = synthetic.ring_visibility(6)
+    assert np.array_equal(np.argmax(w, axis=1), np.arange(6))
+    assert np.array_equal(np.argmin(w, axis=1), (np.arange(6) + 3) % 6)
+
+
+def test_ring_posterior_is_the_gaussian_conditional() -> None:
+    """ring_posterior against the conditional of the joint Gaussian (x, o_S) computed from its
+    covariance, for a two-view set; more views never widen the posterior (P_{S+b} <= P_S), and the
+    Bayes ambiguity of all views is below that of one."""
+    v = 8
+    mats = synthetic.ring_matrices(v)
+    arr = synthetic.sample_points(0, 0, 64, 9, 8, mats, v)
+    obs = arr["obs"].astype(np.float64)
+    sets = np.zeros((64, v), dtype=bool)
+    sets[:, [0, 3]] = True
+    mean, cov = synthetic.ring_posterior(obs, sets, mats)
+    a = np.concatenate([mats[0], mats[3]])  # (48, 6): o_S = A x + sigma eps
+    s_oo = a @ a.T + synthetic.RING_SIGMA**2 * np.eye(48)
+    gain = a.T @ np.linalg.inv(s_oo)
+    ref_cov = np.eye(6) - gain @ a
+    ref_mean = (gain @ np.concatenate([obs[:, 0], obs[:, 3]], axis=1).T).T
+    assert np.allclose(cov, ref_cov[None], atol=1e-10) and np.allclose(mean, ref_mean, atol=1e-9)
+    one = np.zeros_like(sets)
+    one[:, 0] = True
+    _, cov1 = synthetic.ring_posterior(obs, one, mats)
+    assert np.linalg.eigvalsh(cov1[0] - cov[0]).min() > -1e-12
+    eps = np.random.default_rng(0).standard_normal((256, 6))
+    m1, _ = synthetic.ring_posterior(obs, one, mats)
+    u1 = synthetic.bayes_ambiguities(m1, cov1, arr["actions"], eps)
+    m8, cov8 = synthetic.ring_posterior(obs, np.ones_like(sets), mats)
+    u8 = synthetic.bayes_ambiguities(m8, cov8, arr["actions"], eps)
+    assert u8.sum() < 0.3 * u1.sum()

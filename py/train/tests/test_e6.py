@@ -20,7 +20,7 @@ import outcome_bottleneck as ob
 from obtrain.cli import main as cli_main
 from obtrain.encoder import load_encoder
 from obtrain.experiments import e6
-from obtrain.experiments.common import EvalConfig, dataset
+from obtrain.experiments.common import EvalConfig, ExperimentInputError, dataset
 from obtrain.experiments.probe import probe_update
 from obtrain.sensing import SCORING_DRAW, fold_ambiguities, lookahead_fold
 
@@ -130,3 +130,41 @@ def test_eval_config_refuses_unknown_keys() -> None:
     cfg = EvalConfig.from_dict({"bootstrap": 10, "e6_k": 16, "first_view": 2})
     assert cfg.extra == {"e6_k": 16, "first_view": 2} and set(cfg.extra) <= set(EXTRA_KEYS)
     assert EvalConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_e6_on_the_ring_oracle_with_its_bayes_reference(tmp_path: Path) -> None:
+    # E6 on the ring oracle (obsim synthetic --views 8, docs/sim.md): vector ring views, alpha_omega
+    # trained by E6, and the Bayes reference whose view choice bounds every other one. The config is
+    # read through the [eval]-only file form of `obtrain eval --config` (configs/study/e6-ring.toml).
+    from obsim.synthetic import generate_synthetic
+
+    data, run = tmp_path / "ring", tmp_path / "run"
+    generate_synthetic(data, {"train": 256, "val": 64, "cal": 16, "test": 48}, seed=2, views=8)
+    fit = ["fit", "--data", str(data), "--config", str(REPO / "configs/train/synthetic-ring.toml")]
+    fit += ["--out", str(run), "--set", "train.epochs=2", "--threads", "1", "--no-progress"]
+    assert cli_main(fit) == 0
+    acq = tmp_path / "acq.toml"
+    acq.write_text("[acquisition]\nepochs = 3\nhidden = [16]\ntarget_samples = 8\n")
+    cfg = tmp_path / "eval.toml"
+    cfg.write_text(f'[eval]\nbootstrap = 20\ne6_k = 8\ne6_replicates = 1\nacquisition_config = "{acq}"\n')
+    out = tmp_path / "out"
+    assert cli_main(["eval", "--run", str(run), "--data", str(data), "--experiments", "E6",
+                     "--config", str(cfg), "--out", str(out)]) == 0  # fmt: skip
+    ap = json.loads((out / "E6.json").read_text())["active_perception"]
+    assert ap["n_viewpoints"] == 8 and ap["n_scenes"] == 48
+    assert ap["reductions"]["refuse_current_view"]["value"] == 0.0
+    assert ap["views_chosen"]["chosen_is_current_view"] == 0.0
+    bayes = ap["bayes_reference"]
+    assert bayes["observation"]["model"] == "ring" and bayes["samples"] == e6.BAYES_SAMPLES
+    red = {k: v["value"] for k, v in bayes["reductions"].items()}
+    # the Bayes-best view is the argmax of the same estimate: no other choice reduces U* more
+    for name in ("random_view", "chosen_view", "model_oracle_view", "any_other_view_expected"):
+        assert red[name] <= red["bayes_best_view"] + 1e-12, name
+    assert red["bayes_best_view"] > 0.3 and red["all_views"] > red["bayes_best_view"]
+    assert sum(bayes["bayes_best_histogram"]) == 48
+    assert 0.0 <= bayes["chosen_share_of_best_gain"] <= 1.0 + 1e-12
+    # Not the ring oracle: a single-view fold is refused naming what E6 needs.
+    single = tmp_path / "single"
+    generate_synthetic(single, {"train": 8, "val": 8, "cal": 8, "test": 8}, seed=2)
+    with pytest.raises(ExperimentInputError, match="one view per scene"):
+        e6.active_perception(tmp_path / "out", single, EvalConfig.from_dict({}))

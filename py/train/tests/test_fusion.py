@@ -2,29 +2,27 @@
 of distinct views, and the spread shrinks with the number of distinct views it holds.
 
 Named regression ``spread_shrinks_with_views`` (paper, "Sense": the ambiguity U and a second view
-that reduces it; issue "Sensing that reduces ambiguity"): on the multi-view synthetic fixture
-(8 views, configs/train/synthetic.toml, seed 0) and on the tiny MuJoCo corpus (8 ring cameras,
-configs/train/tiny.toml), trained with ``fusion = "set"`` and random view subsets, the mean sigma
+that reduces it; issue "Sensing that reduces ambiguity"): on the ring oracle (``obsim synthetic
+--views 8``, 1024 training points, configs/train/synthetic-ring.toml for 4 epochs) and on the tiny
+MuJoCo corpus (8 ring cameras, configs/train/tiny.toml), trained with ``fusion = "set"`` and random
+view subsets, the mean sigma
 over the test scenes is smaller with 2 distinct views than with 1, and with 8 than with 2.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from obsim.synthetic import generate_synthetic
 from obtrain.config import ModelConfig, load_fit_config
 from obtrain.data import load_dataset
 from obtrain.encoder import Encoder, distinct_views, export_encoder, load_encoder, view_set_mask
 from obtrain.fit import fit
-
-sys.path.insert(0, str(Path(__file__).parent))
-from synthetic_data import write_dataset
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -92,15 +90,13 @@ def _sigmas(enc: Encoder, obs: torch.Tensor) -> tuple[float, float, float]:
 
 def test_spread_shrinks_with_views(tmp_path: Path, tiny_corpus: Path) -> None:
     # Named regression spread_shrinks_with_views (paper, "Sense"; module docstring).
-    synth = write_dataset(
-        tmp_path / "synth8", {"train": 384, "val": 128, "cal": 16, "test": 200}, seed=3, views=8
-    )
-    over = ["train.epochs=4", "train.batch_size=128", "train.view_subsets=random", "model.fusion=set"]
-    cfg = load_fit_config(REPO / "configs/train/synthetic.toml", over)
+    synth = tmp_path / "ring"
+    generate_synthetic(synth, {"train": 1024, "val": 128, "cal": 16, "test": 200}, seed=3, views=8)
+    cfg = load_fit_config(REPO / "configs/train/synthetic-ring.toml", ["train.epochs=4"])
     enc = fit(synth, cfg, tmp_path / "synth-run", progress=False).model.encoder.eval()
     test = load_dataset(synth, ("test",)).folds["test"]
     s1, s2, s8 = _sigmas(enc, test.observations(np.arange(200)))
-    print(f"synthetic sigma 1/2/8 views: {s1:.4f} {s2:.4f} {s8:.4f}")
+    print(f"ring oracle sigma 1/2/8 views: {s1:.4f} {s2:.4f} {s8:.4f}")
     assert s2 < s1 and s8 < s2
 
     over = ["train.view_subsets=random", "model.fusion=set"]

@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 from obsim.config import ConfigError, load_config
 from obsim.objects import AssetError, CorpusError
@@ -52,6 +53,17 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--cal", type=int, default=2000)
     s.add_argument("--test", type=int, default=64000)
     s.add_argument("--shard-size", type=int, default=8000)
+    s.add_argument(
+        "--views", type=int, default=1, help="1: one full view (default); V >= 2: the ring variant"
+    )
+    cs = sub.add_parser(
+        "compare-sensing",
+        help="closed-loop results with sensing on and off, paired by scene (docs/sensing.md)",
+    )
+    cs.add_argument("on", type=Path, help="closed-loop --out of the run with sense_budget >= 1")
+    cs.add_argument("off", type=Path, help="closed-loop --out of the same scenes with sense_budget = 0")
+    cs.add_argument("--bootstrap", type=int, default=1000, help="scene resamples of the intervals")
+    cs.add_argument("--out", type=Path, default=None, help="write the comparison JSON here")
     c = sub.add_parser("closed-loop", help="fresh scenes against a decision node over iceoryx2")
     c.add_argument("--bundle", required=True, help="bundle folder with encoder, head and calibration")
     c.add_argument("--scenes", type=int, required=True)
@@ -151,6 +163,16 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(summary))
         elif args.command == "closed-loop":
             _closed_loop(args)
+        elif args.command == "compare-sensing":
+            from obsim.sensing_compare import CompareError, compare, format_comparison
+
+            try:
+                res = compare(args.on, args.off, bootstrap=args.bootstrap)
+            except CompareError as e:
+                raise ConfigError(str(e)) from None
+            if args.out is not None:
+                args.out.write_text(json.dumps(res, indent=1) + "\n")
+            print(format_comparison(res))
         elif args.command == "report":
             from obsim.dataset import DatasetError
             from obsim.report import report
@@ -164,7 +186,9 @@ def main(argv: list[str] | None = None) -> int:
 
             folds = {"train": args.train, "val": args.val, "cal": args.cal, "test": args.test}
             try:
-                path = generate_synthetic(args.out, folds, args.seed, args.candidates, args.shard_size)
+                path = generate_synthetic(
+                    args.out, folds, args.seed, args.candidates, args.shard_size, views=args.views
+                )
             except ValueError as e:
                 raise ConfigError(str(e)) from None
             print(json.dumps({"manifest": str(path)}))

@@ -44,6 +44,24 @@ makes only those draws per point and computes the rest over a shard at once
 (:func:`sample_points`); it writes the same bytes as stacking
 :func:`sample_point`, about 7 s for the default folds (the per-point loop
 took ~95 s).
+
+The ring variant (``views`` >= 2, ``obsim synthetic --views V``): the same
+state, actions and outcomes, observed by V cameras on a ring instead of one
+full view. Camera b at angle ``theta_b = 2 pi b / V`` sees state coordinate j
+(at angle ``phi_j = 2 pi j / 6``) with the visibility
+``w_bj = exp(RING_KAPPA (cos(theta_b - phi_j) - 1))`` (1 facing it, 0.14 at a
+right angle, 0.02 behind) and records ``o_b = C_b x + RING_SIGMA eps_b`` with
+``C_b = C diag(w_b)`` (:func:`ring_matrices`). The views are linear and
+Gaussian, so the Bayes posterior of x given any set of views is Gaussian in
+closed form (:func:`ring_posterior`, precision
+``I + sum_b C_b^T C_b / sigma^2``), and so are the posterior ambiguity of a view
+set and the true value of adding a view (:func:`bayes_ambiguities`): the
+reference E6 compares the learned encoder's reductions with. One view
+pins the coordinates it faces and leaves those behind it at their prior, so a
+second view from the far side is worth more than one beside the first. Draw
+order per point: x, then the V views' noise (view 0 first), in one
+``standard_normal`` call, then the action and outcome draws as above; for
+``views = 1`` the single full view of the oracle above is written, unchanged.
 """
 
 from __future__ import annotations
@@ -65,6 +83,10 @@ OBS_DIM = 24
 OUTPUTS_PER_PROBE = 3
 P_HALF_WIDTH = 1.0
 """rho's grasp-point box: ``p ~ U[-P_HALF_WIDTH, P_HALF_WIDTH]^3``."""
+RING_SIGMA = 0.5
+"""Observation noise sd of a ring camera (``views`` >= 2)."""
+RING_KAPPA = 2.0
+"""Sharpness of a ring camera's visibility of the state coordinates."""
 DEFAULT_FOLDS = {"train": 8000, "val": 1000, "cal": 2000, "test": 64000}
 """Default fold sizes: the 64,000-point test fold of the paper's coverage estimates."""
 
@@ -174,10 +196,67 @@ def observation_matrix(seed_obs: int = 0) -> FloatArray:
     return out
 
 
-def sample_point(rng: np.random.Generator, n_actions: int, c: FloatArray) -> dict[str, npt.NDArray[Any]]:
-    """One datum of Eq. gen on the oracle (in order: x, o, actions, outcomes)."""
+def ring_visibility(views: int) -> FloatArray:
+    """w (V, 6): how well ring camera b sees state coordinate j (module docstring)."""
+    if views < 2:
+        raise ValueError(f"a ring needs at least 2 views, got {views}")
+    theta = 2.0 * np.pi * np.arange(views) / views
+    phi = 2.0 * np.pi * np.arange(STATE_DIM) / STATE_DIM
+    out: FloatArray = np.exp(RING_KAPPA * (np.cos(theta[:, None] - phi[None, :]) - 1.0))
+    return out
+
+
+def ring_matrices(views: int, seed_obs: int = 0) -> FloatArray:
+    """C_b = C diag(w_b) for the V ring cameras: (V, 24, 6)."""
+    out: FloatArray = observation_matrix(seed_obs)[None, :, :] * ring_visibility(views)[:, None, :]
+    return out
+
+
+def observe(x: FloatArray, noise: FloatArray, c: FloatArray, views: int) -> FloatArray:
+    """The observation of states x (S, 6) from their noise draws (S, 24 V): the full view
+    ``tanh(C x) + 0.05 eps`` (S, 24) for ``views = 1`` (``c`` = C), else the ring views (S, V, 24)
+    (``c`` = :func:`ring_matrices`)."""
+    if views == 1:
+        full: FloatArray = np.tanh(x @ c.T) + 0.05 * noise
+        return full
+    ring: FloatArray = np.einsum("vij,sj->svi", c, x) + RING_SIGMA * noise.reshape(-1, views, OBS_DIM)
+    return ring
+
+
+def ring_posterior(
+    obs: FloatArray, view_sets: npt.NDArray[np.bool_], mats: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The Bayes posterior N(m, P) of x given the views ``view_sets`` (S, V) of ``obs`` (S, V, 24):
+    precision ``I + sum_b C_b^T C_b / sigma^2`` over the views in the set, ``m = P sum_b C_b^T o_b /
+    sigma^2``. Returns (m (S, 6), P (S, 6, 6))."""
+    info = np.einsum("vij,vik->vjk", mats, mats) / RING_SIGMA**2  # (V, 6, 6)
+    sel = view_sets.astype(np.float64)
+    prec = np.eye(STATE_DIM)[None] + np.einsum("sv,vjk->sjk", sel, info)
+    rhs = np.einsum("sv,vij,svi->sj", sel, mats, np.asarray(obs, dtype=np.float64)) / RING_SIGMA**2
+    cov = np.linalg.inv(prec)
+    mean: FloatArray = np.einsum("sjk,sk->sj", cov, rhs)
+    return mean, cov
+
+
+def bayes_ambiguities(mean: FloatArray, cov: FloatArray, actions: FloatArray, eps: FloatArray) -> FloatArray:
+    """The posterior ambiguity of each scene: ``mean_a Var_{x ~ N(m, P)} sigmoid(l(x, a))``
+    over its candidates (the oracle's analogue of Eq. ambiguity, divisor M), estimated with the
+    common standard normals ``eps`` (M, 6) for every scene and view set. Returns (S,)."""
+    chol = np.linalg.cholesky(cov)  # (S, 6, 6)
+    xs = mean[:, None, :] + np.einsum("sjk,mk->smj", chol, eps)  # (S, M, 6)
+    logit, _, _ = outcome_parameters(xs[:, :, None, :], np.asarray(actions, np.float64)[:, None, :, :])
+    p = 1.0 / (1.0 + np.exp(-logit))  # (S, M, N)
+    out: FloatArray = p.var(axis=1).mean(axis=1)
+    return out
+
+
+def sample_point(
+    rng: np.random.Generator, n_actions: int, c: FloatArray, views: int = 1
+) -> dict[str, npt.NDArray[Any]]:
+    """One datum of Eq. gen on the oracle (in order: x, o, actions, outcomes); ``c`` is C for one
+    full view, or :func:`ring_matrices` for ``views`` >= 2."""
     x = rng.standard_normal(STATE_DIM)
-    o = np.tanh(c @ x) + 0.05 * rng.standard_normal(OBS_DIM)
+    o = observe(x[None], rng.standard_normal(OBS_DIM * views)[None], c, views)[0]
     a = sample_actions(rng, n_actions)
     logit, mu, lam = outcome_parameters(x[None, :], a)
     success = rng.random(n_actions) < 1 / (1 + np.exp(-logit))
@@ -200,13 +279,13 @@ def sample_point(rng: np.random.Generator, n_actions: int, c: FloatArray) -> dic
     }
 
 
-def _draw_point(rng: np.random.Generator, n_actions: int) -> tuple[FloatArray, ...]:
+def _draw_point(rng: np.random.Generator, n_actions: int, views: int = 1) -> tuple[FloatArray, ...]:
     """The random numbers of one point, in :func:`sample_point`'s draw order.
 
     ``uniform(lo, hi)`` is ``lo + (hi - lo) * random()`` on the same doubles, so
     the three action blocks and the success uniforms are one ``random`` call
     and x with the observation noise one ``standard_normal`` call."""
-    normal = rng.standard_normal(STATE_DIM + OBS_DIM)
+    normal = rng.standard_normal(STATE_DIM + OBS_DIM * views)
     uniform = rng.random(8 * n_actions)
     margin_noise = rng.standard_normal(n_actions)
     zero_u = rng.random(n_actions)
@@ -215,7 +294,7 @@ def _draw_point(rng: np.random.Generator, n_actions: int) -> tuple[FloatArray, .
 
 
 def sample_points(
-    fold: int, start: int, stop: int, seed: int, n_actions: int, c: FloatArray
+    fold: int, start: int, stop: int, seed: int, n_actions: int, c: FloatArray, views: int = 1
 ) -> dict[str, npt.NDArray[Any]]:
     """Points ``start .. stop - 1`` of fold ``fold``, stacked (S, ...): the same values as
     :func:`sample_point` on ``default_rng(SeedSequence([seed, fold, i]))`` for each i.
@@ -226,13 +305,13 @@ def sample_points(
         raise ValueError(f"need 0 <= start < stop, got {start}, {stop}")
     n = n_actions
     draws = [
-        _draw_point(np.random.default_rng(np.random.SeedSequence([seed, fold, i])), n)
+        _draw_point(np.random.default_rng(np.random.SeedSequence([seed, fold, i])), n, views)
         for i in range(start, stop)
     ]
     normal, uniform, margin_noise, zero_u, slip_noise = (np.stack(d) for d in zip(*draws, strict=True))
     s = stop - start
     x = normal[:, :STATE_DIM]
-    o = np.tanh(x @ c.T) + 0.05 * normal[:, STATE_DIM:]
+    o = observe(x, normal[:, STATE_DIM:], c, views)
     lo, hi = -P_HALF_WIDTH, P_HALF_WIDTH
     p = lo + (hi - lo) * uniform[:, : 3 * n].reshape(s, n, 3)
     d = -1.0 + 2.0 * uniform[:, 3 * n : 6 * n].reshape(s, n, 3)
@@ -266,18 +345,20 @@ def generate_synthetic(
     n_actions: int = 8,
     shard_size: int = 8000,
     seed_obs: int = 0,
+    views: int = 1,
 ) -> Path:
-    """Writes the oracle's folds as npz shards plus ``manifest.json`` (same layout as ``obsim generate``)."""
+    """Writes the oracle's folds as npz shards plus ``manifest.json`` (same layout as ``obsim generate``);
+    ``views`` >= 2 writes the ring variant (module docstring)."""
     from obsim.generate import sha256_file, write_npz
 
     folds = dict(DEFAULT_FOLDS if folds is None else folds)
     for name in folds:
         if name not in FOLD_NAMES:
             raise ValueError(f"unknown fold '{name}' (folds: {', '.join(FOLD_NAMES)})")
-    if shard_size < 1 or n_actions < 1:
-        raise ValueError("shard_size and n_actions must be >= 1")
+    if shard_size < 1 or n_actions < 1 or views < 1:
+        raise ValueError("shard_size, n_actions and views must be >= 1")
     d = Path(out)
-    c = observation_matrix(seed_obs)
+    c = observation_matrix(seed_obs) if views == 1 else ring_matrices(views, seed_obs)
     manifest: dict[str, Any] = {
         "schema_version": 1,
         "corpus": "synthetic",
@@ -290,6 +371,14 @@ def generate_synthetic(
         "obs_dim": OBS_DIM,
         "candidates": n_actions,
         "rank_J_N": 3,
+        **(
+            {}
+            if views == 1
+            else {
+                "views": views,
+                "observation": {"model": "ring", "sigma": RING_SIGMA, "kappa": RING_KAPPA},
+            }
+        ),
         "kernel_dim": STATE_DIM - 3,
         "folds": {},
     }
@@ -298,7 +387,7 @@ def generate_synthetic(
         shards = []
         for k in range(math.ceil(n / shard_size)):
             start, stop = k * shard_size, min(n, (k + 1) * shard_size)
-            arrays = sample_points(f, start, stop, seed, n_actions, c)
+            arrays = sample_points(f, start, stop, seed, n_actions, c, views)
             path = d / name / f"shard-{k:05d}.npz"
             write_npz(path, arrays, compress=False)
             shards.append(

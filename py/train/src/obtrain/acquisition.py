@@ -186,8 +186,8 @@ def training_set(bundle: Path, data: Path, config: AcquisitionConfig) -> Trainin
     """Encodes the fold's look-ahead with the bundle's encoder and scores IG_true with its Rust head."""
     ds = load_dataset(data, (config.fold,))
     fold = ds.folds[config.fold]
-    if not fold.is_image:
-        raise ValueError(f"{data}: fold {config.fold!r} holds vector observations: no ring views to acquire")
+    if fold.n_views < 2:
+        raise ValueError(f"{data}: fold {config.fold!r} holds one view per scene: no ring views to acquire")
     encoder = load_encoder(bundle)
     head = ob.Head.load(bundle)
     if head.latent_dim != encoder.latent_dim:

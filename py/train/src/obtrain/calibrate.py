@@ -27,8 +27,9 @@ import numpy.typing as npt
 import outcome_bottleneck as ob
 import outcome_bottleneck.conformal
 from obtrain.data import Fold, load_dataset
+from obtrain.encoder import load_encoder
 from obtrain.export import MANIFEST, bundle_hash, write_manifest
-from obtrain.score import chosen_pairs, score_fold
+from obtrain.score import chosen_pairs, encode_fold, score_fold
 
 PROTOCOLS = ("one-per-scene", "all-pairs", "selected-action")
 
@@ -62,12 +63,32 @@ def calibrate_bundle(
     protocol: str = "one-per-scene",
     seed: int = 0,
     k: int = 8,
+    views: str = "encoder",
 ) -> ob.conformal.Calibration:
+    """Calibrates ``bundle`` on a fold of ``data``. ``views`` is the view set each calibration
+    scene is encoded from: ``"encoder"`` (the encoder's training view set, all ring views for
+    ``[model] views = 0``), an integer N (the first N ring views: the closed loop's ``--views``
+    without sensing), or ``"policy"`` (:func:`obtrain.sensing.deployed_latents`: the first view,
+    plus alpha_omega's viewpoint where U > tau_u, as the node with one sense step decides)."""
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
     ds = load_dataset(data, (fold_name,))
     fold = ds.folds[fold_name]
-    s = score_fold(bundle, fold, k, seed)["s"]
+    latents = None
+    if views == "policy":
+        from obtrain.sensing import deployed_latents
+
+        dep = deployed_latents(bundle, fold)
+        latents = (dep.mu, dep.logvar)
+    elif views != "encoder":
+        try:
+            n_views = int(views)
+        except ValueError:
+            raise ValueError(f"views must be 'encoder', 'policy' or a view count, got {views!r}") from None
+        if not 1 <= n_views <= fold.n_views:
+            raise ValueError(f"views must be in [1, {fold.n_views}], got {n_views}")
+        latents = encode_fold(load_encoder(bundle), fold, views=n_views)
+    s = score_fold(bundle, fold, k, seed, latents)["s"]
     cal = calibration_from_scores(s, fold, alpha, protocol, seed)
     cal = cal.with_bundle_hash(bundle_hash(bundle))
     cal.write(bundle / "calibration.json")

@@ -77,7 +77,9 @@ def _export(args: argparse.Namespace) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     from obtrain.calibrate import calibrate_bundle
 
-    cal = calibrate_bundle(args.bundle, args.data, args.fold, args.alpha, args.protocol, args.seed, args.k)
+    cal = calibrate_bundle(
+        args.bundle, args.data, args.fold, args.alpha, args.protocol, args.seed, args.k, args.views
+    )
     print(
         f"calibration: protocol {cal.protocol}, n = {cal.n}, alpha = {cal.alpha}, rank {cal.rank}, "
         f"q_hat = {cal.q_hat:.6f} -> {args.bundle / 'calibration.json'}"
@@ -139,14 +141,33 @@ def _sense_threshold(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_table(path: Path) -> dict[str, object]:
+    """The ``[eval]`` table of a study config, or of a file that holds only an ``[eval]`` table
+    (e.g. configs/study/e6-ring.toml); unknown keys are refused naming the file."""
+    import tomllib
+
+    from obtrain.experiments.common import EvalConfig, ExperimentInputError
+    from obtrain.experiments.study import load_study_config
+
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ExperimentInputError(f"{path}: {e}") from None
+    if set(raw) != {"eval"}:
+        return dict(load_study_config(path).eval)
+    try:
+        EvalConfig.from_dict(raw["eval"])
+    except ExperimentInputError as e:
+        raise ExperimentInputError(f"{path}: {e}") from None
+    return dict(raw["eval"])
+
+
 def _eval(args: argparse.Namespace) -> int:
     from obtrain.experiments import parse_experiments, run_experiments
 
     cfg: dict[str, object] = {}
     if args.config is not None:
-        from obtrain.experiments.study import load_study_config
-
-        cfg.update(load_study_config(args.config).eval)
+        cfg.update(_eval_table(args.config))
     if args.runs_dir is not None:
         cfg["runs_dir"] = str(args.runs_dir)
     if args.synthetic_data is not None:
@@ -219,6 +240,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="candidate choice and latent-noise seed")
     p.add_argument("--k", type=int, default=8, help="latent samples K")
+    p.add_argument(
+        "--views",
+        default="encoder",
+        help="view set per calibration scene: 'encoder' (its training set, default), N (the first N "
+        "ring views) or 'policy' (first view, plus alpha_omega's view where U > tau_u; needs the "
+        "acquisition files and sensing.json)",
+    )
     p.set_defaults(func=_calibrate)
 
     p = sub.add_parser(

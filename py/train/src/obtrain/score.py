@@ -46,11 +46,16 @@ def encode_fold(
     return mu_all, lv_all
 
 
-def score_fold(bundle: Path, fold: Fold, k: int = 8, seed: int = 0) -> dict[str, F32]:
-    """Mixture s and v (S, N_a) from the Rust head, with the encoder's mu/logvar."""
+def score_fold(
+    bundle: Path, fold: Fold, k: int = 8, seed: int = 0, latents: tuple[F32, F32] | None = None
+) -> dict[str, F32]:
+    """Mixture s and v (S, N_a) from the Rust head, with the encoder's mu/logvar (or the given
+    ``latents``, (mu, logvar) each (S, d))."""
     head = ob.Head.load(bundle)
-    encoder = load_encoder(bundle)
-    mu, logvar = encode_fold(encoder, fold)
+    if latents is None:
+        mu, logvar = encode_fold(load_encoder(bundle), fold)
+    else:
+        mu, logvar = latents
     s = np.empty((fold.n_scenes, fold.n_cand), dtype=np.float32)
     v = np.empty_like(s)
     for i in range(fold.n_scenes):

@@ -175,8 +175,10 @@ def fold_ambiguities(
 __all__ = [
     "SCORING_DRAW",
     "SELECTION_DRAW",
+    "DeployedLatents",
     "Lookahead",
     "ambiguity",
+    "deployed_latents",
     "encode_lookahead",
     "fold_ambiguities",
     "ig_true",
@@ -230,6 +232,64 @@ def sense_threshold(
         "tau_u": float(np.quantile(us, quantile)),
         "u_quantiles": {str(q): float(np.quantile(us, q)) for q in qs},
     }
+
+
+@dataclass(frozen=True)
+class DeployedLatents:
+    """The latents a node with one sense step decides on, per scene of a fold (:func:`deployed_latents`)."""
+
+    mu: F32  # (S, d)
+    logvar: F32  # (S, d)
+    u_first: F64  # (S,) U of the first view set, the quantity compared with tau_u
+    sensed: npt.NDArray[np.bool_]  # (S,) whether the scene sensed
+    viewpoint: npt.NDArray[np.int64]  # (S,) the chosen viewpoint (-1 where the scene did not sense)
+
+
+@torch.no_grad()
+def deployed_latents(bundle: Path, fold: Fold, views: int = 1, batch_size: int = 64) -> DeployedLatents:
+    """Algorithm 2's sense branch replayed on a stored fold: each scene is encoded from its first
+    ``views`` ring views (the closed loop's ``--views``); where ``U > tau_u`` (the bundle's
+    ``sensing.json``: its tau_u, K and seed, stream = scene index, as :func:`sense_threshold`)
+    the viewpoint ``argmax_b alpha_omega`` (Rust ``Acquisition``, never the current one) is
+    added and the view set re-encoded, once (the node's default ``sense_budget = 1``). The
+    latents are those the node decides on, so a calibration computed from them sees the
+    deployed mix of one- and two-view latents (docs/sensing.md, "Calibrating on the deployed
+    view sets")."""
+    import json
+
+    from obtrain.encoder import load_encoder
+
+    rec_path = bundle / SENSING_JSON
+    if not rec_path.is_file():
+        raise ValueError(f"{bundle}: no {SENSING_JSON} (run `obtrain sense-threshold` first)")
+    rec = json.loads(rec_path.read_text())
+    tau_u, k, seed = float(rec["tau_u"]), int(rec["k"]), int(rec["seed"])
+    encoder, head, acq = load_encoder(bundle), ob.Head.load(bundle), ob.Acquisition.load(bundle)
+    if acq.n_viewpoints != fold.n_views:
+        raise ValueError(f"{bundle}: alpha_omega has {acq.n_viewpoints} viewpoints, the fold {fold.n_views}")
+    if not 1 <= views < fold.n_views:
+        raise ValueError(f"views must be in [1, {fold.n_views - 1}], got {views}")
+    n = fold.n_scenes
+    mus, lvs, u0 = [], [], np.empty(n)
+    sensed = np.zeros(n, dtype=bool)
+    chosen = np.full(n, -1, dtype=np.int64)
+    for start in range(0, n, batch_size):
+        idx = np.arange(start, min(n, start + batch_size))
+        obs = fold.observations(idx)
+        mu, lv = encoder(obs[:, :views])
+        mu_np, lv_np = mu.float().numpy().astype(np.float32), lv.float().numpy().astype(np.float32)
+        for j, i in enumerate(idx):
+            u0[i] = ambiguity(head, mu_np[j], lv_np[j], fold.actions[i].astype(np.float32), k, seed, int(i))
+            if u0[i] > tau_u:
+                b = int(acq.best_viewpoint(mu_np[j], lv_np[j]))
+                mu2, lv2 = encoder(obs[j : j + 1, [*range(views), b]])
+                mu_np[j], lv_np[j] = mu2.float().numpy()[0], lv2.float().numpy()[0]
+                sensed[i], chosen[i] = True, b
+        mus.append(mu_np)
+        lvs.append(lv_np)
+    if encoder.point_estimate:
+        lvs = [np.full_like(x, POINT_LOGVAR) for x in lvs]
+    return DeployedLatents(np.concatenate(mus), np.concatenate(lvs), u0, sensed, chosen)
 
 
 #: The bundle file that records the sense threshold (``decision.tau_u = "bundle"`` in the node config).

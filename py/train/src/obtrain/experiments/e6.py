@@ -1,7 +1,7 @@
 """E6: active perception with independent scoring (paper sec. E6; protocol in docs/sensing.md).
 
 On the test fold of a MuJoCo corpus (its stored ring views, rendered from the
-true state) with a trained bundle:
+true state) or of the ring oracle (its V vector views) with a trained bundle:
 
 - first view = ring camera ``first_view`` (0); ``U_1 = U(o_0)`` per scene; the
   look-ahead ``o_0 ∪ o_b`` for every b is re-encoded by the bundle's encoder
@@ -28,6 +28,10 @@ true state) with a trained bundle:
 - the oracle ``argmax_b IG_true`` on the selection draw, scored on the scoring
   draw, and the inflation that reusing the selection draw gives (in reduction
   and in U units);
+- on the ring oracle (``obsim synthetic --views V``, docs/sim.md), where the Bayes
+  posterior of the state given any view set is closed form: the same view
+  choices scored by the posterior ambiguity U* (:func:`bayes_reference`), the
+  Bayes-best view, and the agreement of the model's IG_true with IG*;
 - replicated Monte Carlo (``e6_replicates``, 8): the same selection/scoring
   pair of draws with the seeds ``latent_seed + r``, r = 0..R-1 (r = 0 is the
   primary draw above), the reductions and the per-scene IG inflation averaged
@@ -60,6 +64,7 @@ import numpy.typing as npt
 
 import outcome_bottleneck as ob
 from obtrain.acquisition import ACQ_SPEC, load_acquisition_config, train_and_export
+from obtrain.data import Fold
 from obtrain.encoder import load_encoder
 from obtrain.experiments.common import (
     EvalConfig,
@@ -79,6 +84,9 @@ F64 = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 #: SeedSequence entry of the random second view (after the evaluation's ``random_seed``).
 RANDOM_VIEW_STREAM = 6
+#: The Bayes reference on the ring oracle: common standard normals per view set, and their stream
+#: (after the evaluation's ``latent_seed``).
+BAYES_SAMPLES, BAYES_STREAM = 512, 66
 
 
 def acquisition_bundle(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> tuple[Path, dict[str, Any]]:
@@ -143,10 +151,12 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
     k = int(cfg.extra.get("e6_k", 32))
     first = int(cfg.extra.get("first_view", 0))
     seed = cfg.latent_seed
-    fold = dataset(data).folds[fold_name]
-    if not fold.is_image:
+    ds = dataset(data)
+    fold = ds.folds[fold_name]
+    if fold.n_views < 2:
         raise ExperimentInputError(
-            f"{data}: E6 needs ring views (an image corpus), fold {fold_name!r} has none"
+            f"{data}: E6 needs ring views (a MuJoCo corpus or the ring oracle), fold {fold_name!r} "
+            "holds one view per scene"
         )
     encoder, head, acq = load_encoder(bundle), ob.Head.load(bundle), ob.Acquisition.load(bundle)
     n_v = fold.n_views
@@ -192,6 +202,7 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
     replicated = replicate_draws(
         head, la, fold.actions, k, seed, b_star, b_rand, first, int(cfg.extra.get("e6_replicates", 8))
     )
+    bayes = bayes_reference(ds.manifest, fold, first, b_rand, b_star, b_oracle, ig_sc, cfg, label)
     # alpha_omega against the scoring draw's IG_true on this fold (held-out scenes).
     err = alpha - ig_sc
     var = float(np.var(ig_sc))
@@ -228,12 +239,95 @@ def active_perception(bundle: Path, data: Path, cfg: EvalConfig, fold_name: str 
             "chosen_equals_oracle": float(np.mean(b_star == b_oracle)),
             "chosen_is_current_view": float(np.mean(b_star == first)),
         },
+        "bayes_reference": bayes,
         "alpha_omega_held_out": {
             "mse": float(np.mean(err**2)),
             "r2": 1.0 - float(np.mean(err**2)) / var if var > 0 else None,
             "pearson": corr,
         },
     }
+
+
+def bayes_reference(
+    manifest: dict[str, Any],
+    fold: Fold,
+    first: int,
+    b_rand: IntArray,
+    b_star: IntArray,
+    b_model_oracle: IntArray,
+    ig_model: F64,
+    cfg: EvalConfig,
+    label: str,
+) -> dict[str, Any] | None:
+    """On the ring oracle (``obsim synthetic --views V``, manifest ``observation.model = "ring"``):
+    the same view choices scored by the Bayes posterior ambiguity U* (closed-form Gaussian
+    posterior, :func:`obsim.synthetic.bayes_ambiguities` with ``BAYES_SAMPLES`` common normals
+    from ``default_rng(SeedSequence([latent_seed, BAYES_STREAM]))``), the Bayes-best view
+    ``argmax_b IG*`` (ties to the smallest b) and how the model's IG_true (scoring draw) agrees
+    with IG*. None on any other corpus."""
+    obs_model = manifest.get("observation")
+    if not isinstance(obs_model, dict) or obs_model.get("model") != "ring" or fold.obs is None:
+        return None
+    from obsim.synthetic import bayes_ambiguities, ring_matrices, ring_posterior
+
+    seeds = manifest.get("seeds")
+    seed_obs = int(seeds.get("observation_matrix", 0)) if isinstance(seeds, dict) else 0
+    n, n_v = fold.n_scenes, fold.n_views
+    mats = ring_matrices(n_v, seed_obs)
+    eps = np.random.default_rng(np.random.SeedSequence([cfg.latent_seed, BAYES_STREAM])).standard_normal(
+        (BAYES_SAMPLES, mats.shape[2])
+    )
+    obs = fold.obs.astype(np.float64)
+
+    def u_star(sets: npt.NDArray[np.bool_]) -> F64:
+        out = np.empty(n)
+        for start in range(0, n, 256):
+            sl = slice(start, min(n, start + 256))
+            mean, cov = ring_posterior(obs[sl], sets[sl], mats)
+            out[sl] = bayes_ambiguities(mean, cov, fold.actions[sl].astype(np.float64), eps)
+        return out
+
+    base = np.zeros((n, n_v), dtype=bool)
+    base[:, first] = True
+    u0 = u_star(base)
+    u = np.empty((n, n_v))
+    for b in range(n_v):
+        sets = base.copy()
+        sets[:, b] = True
+        u[:, b] = u_star(sets)
+    u_all = u_star(np.ones((n, n_v), dtype=bool))
+    ig = u0[:, None] - u
+    b_bayes = np.argmax(ig, axis=1)
+    rows = np.arange(n)
+    others = [b for b in range(n_v) if b != first]
+    lab = f"{label}/bayes"
+    pick = {"random_view": b_rand, "chosen_view": b_star, "model_oracle_view": b_model_oracle}
+    reductions = {name: reduction_estimate(u0, u[rows, b], cfg, f"{lab}/{name}") for name, b in pick.items()}
+    reductions["bayes_best_view"] = reduction_estimate(u0, u[rows, b_bayes], cfg, f"{lab}/best")
+    reductions["any_other_view_expected"] = reduction_estimate(
+        u0, u[:, others].mean(axis=1), cfg, f"{lab}/any_other"
+    )
+    reductions["all_views"] = reduction_estimate(u0, u_all, cfg, f"{lab}/all")
+    m, s = ig_model[:, others].ravel(), ig[:, others].ravel()
+    best_gain = float(np.sum(ig[rows, b_bayes]))
+    return {
+        "samples": BAYES_SAMPLES,
+        "observation": obs_model,
+        "u_first_mean": float(u0.mean()),
+        "reductions": reductions,
+        "bayes_best_histogram": np.bincount(b_bayes, minlength=n_v).tolist(),
+        "chosen_equals_bayes_best": float(np.mean(b_star == b_bayes)),
+        "chosen_share_of_best_gain": float(np.sum(ig[rows, b_star])) / best_gain if best_gain > 0 else None,
+        "model_vs_bayes_ig_pearson": float(np.corrcoef(m, s)[0, 1])
+        if np.std(m) > 0 and np.std(s) > 0
+        else None,
+        "model_vs_bayes_ig_spearman": _spearman(m, s),
+    }
+
+
+def _spearman(x: F64, y: F64) -> float | None:
+    rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
+    return float(np.corrcoef(rx, ry)[0, 1]) if np.std(rx) > 0 and np.std(ry) > 0 else None
 
 
 def replicate_draws(
