@@ -243,7 +243,7 @@ def test_old_corpus_version_refused(tmp_path: Path) -> None:
     import json
 
     from obsim.dataset import DatasetError, load_manifest
-    from obsim.generate import CORPUS_VERSION
+    from obsim.shards import CORPUS_VERSION
     from obtrain.data import DatasetError as TrainDatasetError
     from obtrain.data import load_dataset
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from obsim.generate import CORPUS_VERSION, sha256_file
+from obsim.shards import CORPUS_VERSION, sha256_file
 
 PER_SHARD_KEYS = ("cam_K", "cam_T")
 """Keys stored once per shard (not stacked over scenes)."""

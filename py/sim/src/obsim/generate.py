@@ -19,15 +19,12 @@ manifest is written once every shard is present.
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import math
 import multiprocessing
 import os
 import sys
 import time
-import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,16 +39,10 @@ from obsim.physics import Physics, sample_physics
 from obsim.proposal import Admissible, admissible_from_box, sample_nu
 from obsim.rollout import GraspExecutor
 from obsim.scene import SceneModel, camera_intrinsics, camera_poses
+from obsim.shards import CORPUS_VERSION, sha256_file, write_npz
 
 SCHEMA_VERSION = 1
 """Version of the shard file layout and manifest structure (docs/dataset.md)."""
-CORPUS_VERSION = 3
-"""Version of what the shards mean (docs/dataset.md): 2 = the centre of mass acts (``mj_setConst``),
-rho and nu on the admissible set with per-scene weights, success without the pad-contact rule,
-``unstable`` / ``jaws_on_object`` / ``settle_redraws`` stored; 3 = the friction median is the
-object's contact material's (``scene.material_friction``, ``material`` in the manifest's objects).
-Readers refuse other versions."""
-
 SCENE_KEYS = (
     "rgb",
     "depth",
@@ -125,31 +116,6 @@ def parse_shard(text: str) -> tuple[int, int]:
     if not (n >= 1 and 0 <= i < n):
         raise GenerateError(f"--shard {text}: need 0 <= i < N")
     return i, n
-
-
-def write_npz(path: Path, arrays: dict[str, npt.NDArray[Any]], compress: bool) -> None:
-    """Writes an ``np.load``-compatible npz with fixed timestamps (deterministic bytes), atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
-    with zipfile.ZipFile(tmp, "w") as zf:
-        for name, arr in arrays.items():
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
-            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-            info.external_attr = 0o644 << 16
-            info.create_system = 3
-            zf.writestr(info, buf.getvalue(), compresslevel=6 if compress else None)
-    os.replace(tmp, path)
-
-
-def sha256_file(path: Path) -> str:
-    """sha256 of a file's bytes."""
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 @dataclass(frozen=True)

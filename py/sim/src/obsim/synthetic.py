@@ -349,7 +349,7 @@ def generate_synthetic(
 ) -> Path:
     """Writes the oracle's folds as npz shards plus ``manifest.json`` (same layout as ``obsim generate``);
     ``views`` >= 2 writes the ring variant (module docstring)."""
-    from obsim.generate import sha256_file, write_npz
+    from obsim.shards import sha256_file, write_npz
 
     folds = dict(DEFAULT_FOLDS if folds is None else folds)
     for name in folds:

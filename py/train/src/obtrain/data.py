@@ -41,7 +41,7 @@ import torch
 
 FOLDS = ("train", "val", "cal", "test")
 CORPUS_VERSION = 3
-"""The MuJoCo corpus version this reader accepts (obsim.generate.CORPUS_VERSION; synthetic sets have none)."""
+"""The MuJoCo corpus version this reader accepts (obsim.shards.CORPUS_VERSION; synthetic sets have none)."""
 
 LABEL_KEYS = ("state", "actions", "success", "slip", "margin", "executable", "weight")
 

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+import outcome_bottleneck.conformal as ob_conf
 import outcome_bottleneck.wrench
 from obtrain.data import Dataset, Fold, load_dataset
 from obtrain.metrics import action_response, best_accuracy, per_scene_auc, pooled_auc
@@ -459,13 +460,57 @@ def success_log_loss(s: F64, fold: Fold) -> float:
     return float(-np.mean(np.where(y, np.log(p), np.log1p(-p)))) if p.size else float("nan")
 
 
+def filter_report(filt: ob_conf.Filter, s: F64, fold: Fold, cfg: EvalConfig, label: str) -> dict[str, Any]:
+    """The crate's ``evaluate`` over all test candidates (non-executable ones as s = 0
+    failures, never accepted at q_hat >= 0), with intervals per field."""
+    ex = fold.executable
+    s0 = np.where(ex, s, 0.0)
+    y0 = np.where(ex, fold.success, 0).astype(np.uint8)
+
+    # pair coverage over executable pairs only
+    def report(idx: IntArray) -> dict[str, Any]:
+        return dict(ob_conf.evaluate(filt, s0[idx], y0[idx]))
+
+    def pair_cov(idx: IntArray) -> float:
+        m = ex[idx]
+        if not m.any():
+            return float("nan")
+        unit = ob_conf.scores(s[idx][m], fold.success[idx][m])
+        return ob_conf.marginal_coverage([filt.covers(float(u)) for u in unit])
+
+    full = report(np.arange(fold.n_scenes))
+    out: dict[str, Any] = {
+        "pair_coverage": estimate(
+            pair_cov(np.arange(fold.n_scenes)),
+            pair_cov,
+            fold.n_scenes,
+            cfg,
+            f"{label}/paircov",
+            int(ex.sum()),
+        ),
+        "n_accepted": int(full["n_accepted"]),
+    }
+    for key in ("singleton_precision", "abstention_rate", "retained_fraction", "accepted_failure_rate"):
+        raw = full[key]
+        value = float("nan") if raw is None else float(raw)
+
+        def stat(idx: IntArray, key: str = key) -> float:
+            v = report(idx)[key]
+            return float("nan") if v is None else float(v)
+
+        out[key] = estimate(value, stat, fold.n_scenes, cfg, f"{label}/{key}", fold.n_scenes)
+    # retained fraction over executable candidates (the crate's is over all candidates)
+    n_exec = int(ex.sum())
+    out["retained_fraction_of_executable"] = full["n_accepted"] / n_exec if n_exec else None
+    return out
+
+
 def model_summary(run: Path, data: Path, out: Path, cfg: EvalConfig, label: str) -> dict[str, Any]:
     """Test-fold metrics of one trained model: :func:`method_report`, selective success at
     ``act_rate`` (choice and confidence ``s - lambda v``), test D_succ, the run's last
     validation rate and distortions, and the all-pairs filter at alpha = 0.1 (the
     paper's descriptive coverage / abstention columns), calibrated on the cal fold."""
     from obtrain.calibrate import calibration_from_scores
-    from obtrain.experiments.e3 import filter_report
 
     bundle = resolve_bundle(run, out / "_cache")
     fold, s, v = scores(bundle, data, "test", cfg)

@@ -49,11 +49,10 @@ from obtrain.experiments.common import (
     F64,
     EvalConfig,
     ExperimentInputError,
-    IntArray,
     corpus_info,
     dataset,
-    estimate,
     figure_path,
+    filter_report,
     pyplot,
     resolve_bundle,
     scene_mean_estimate,
@@ -107,51 +106,6 @@ def _one_per_scene_coverage(
     est = scene_mean_estimate(per, cfg, label)
     est["value"] = conf.marginal_coverage(covered) if covered.size else None
     return est
-
-
-def filter_report(filt: conf.Filter, s: F64, fold: Fold, cfg: EvalConfig, label: str) -> dict[str, Any]:
-    """The crate's ``evaluate`` over all test candidates (non-executable ones as s = 0
-    failures, never accepted at q_hat >= 0), with intervals per field."""
-    ex = fold.executable
-    s0 = np.where(ex, s, 0.0)
-    y0 = np.where(ex, fold.success, 0).astype(np.uint8)
-
-    # pair coverage over executable pairs only
-    def report(idx: IntArray) -> dict[str, Any]:
-        return dict(conf.evaluate(filt, s0[idx], y0[idx]))
-
-    def pair_cov(idx: IntArray) -> float:
-        m = ex[idx]
-        if not m.any():
-            return float("nan")
-        unit = conf.scores(s[idx][m], fold.success[idx][m])
-        return conf.marginal_coverage([filt.covers(float(u)) for u in unit])
-
-    full = report(np.arange(fold.n_scenes))
-    out: dict[str, Any] = {
-        "pair_coverage": estimate(
-            pair_cov(np.arange(fold.n_scenes)),
-            pair_cov,
-            fold.n_scenes,
-            cfg,
-            f"{label}/paircov",
-            int(ex.sum()),
-        ),
-        "n_accepted": int(full["n_accepted"]),
-    }
-    for key in ("singleton_precision", "abstention_rate", "retained_fraction", "accepted_failure_rate"):
-        raw = full[key]
-        value = float("nan") if raw is None else float(raw)
-
-        def stat(idx: IntArray, key: str = key) -> float:
-            v = report(idx)[key]
-            return float("nan") if v is None else float(v)
-
-        out[key] = estimate(value, stat, fold.n_scenes, cfg, f"{label}/{key}", fold.n_scenes)
-    # retained fraction over executable candidates (the crate's is over all candidates)
-    n_exec = int(ex.sum())
-    out["retained_fraction_of_executable"] = full["n_accepted"] / n_exec if n_exec else None
-    return out
 
 
 def _selected_action(
