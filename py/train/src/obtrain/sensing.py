@@ -278,17 +278,19 @@ def deployed_latents(bundle: Path, fold: Fold, views: int = 1, batch_size: int =
         obs = fold.observations(idx)
         mu, lv = encoder(obs[:, :views])
         mu_np, lv_np = mu.float().numpy().astype(np.float32), lv.float().numpy().astype(np.float32)
+        if encoder.point_estimate:
+            lv_np[:] = POINT_LOGVAR
         for j, i in enumerate(idx):
             u0[i] = ambiguity(head, mu_np[j], lv_np[j], fold.actions[i].astype(np.float32), k, seed, int(i))
             if u0[i] > tau_u:
                 b = int(acq.best_viewpoint(mu_np[j], lv_np[j]))
                 mu2, lv2 = encoder(obs[j : j + 1, [*range(views), b]])
-                mu_np[j], lv_np[j] = mu2.float().numpy()[0], lv2.float().numpy()[0]
+                mu_np[j] = mu2.float().numpy()[0]
+                if not encoder.point_estimate:
+                    lv_np[j] = lv2.float().numpy()[0]
                 sensed[i], chosen[i] = True, b
         mus.append(mu_np)
         lvs.append(lv_np)
-    if encoder.point_estimate:
-        lvs = [np.full_like(x, POINT_LOGVAR) for x in lvs]
     return DeployedLatents(np.concatenate(mus), np.concatenate(lvs), u0, sensed, chosen)
 
 
