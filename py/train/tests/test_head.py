@@ -238,3 +238,16 @@ def test_run_folder_keeps_the_chart_and_normalisation_is_of_the_features(tmp_pat
     back, back_config, _ = load_run(tmp_path / "checkpoint.pt")
     assert back.head.config.action_features == "rot6d" == back_config.model.action_features
     torch.testing.assert_close(back.head.action_mean, model.head.action_mean)
+
+
+def test_head_config_has_one_reader() -> None:
+    # HeadConfig.from_dict reads what to_dict writes (a checkpoint's head_config, a bundle's head.json)
+    # for every field, and refuses a recorded layout it cannot build instead of dropping the field.
+    cfg = HeadConfig(latent_dim=12, hidden=24, action_layers=(24, 16), trunk_layers=(8,), action_features="rot6d")
+    assert HeadConfig.from_dict(cfg.to_dict()) == cfg
+    old = {k: v for k, v in cfg.to_dict().items() if k != "action_features"}
+    assert HeadConfig.from_dict(old).action_features == "axis_angle"  # records before the field
+    with pytest.raises(ValueError, match="activation"):
+        HeadConfig.from_dict({**cfg.to_dict(), "activation": "relu"})
+    with pytest.raises(KeyError):
+        HeadConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "action_dim"})

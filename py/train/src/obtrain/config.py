@@ -85,6 +85,21 @@ class HeadConfig:
         d["trunk_layers"] = list(self.trunk_layers)
         return d
 
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> HeadConfig:
+        """The layout recorded by :meth:`to_dict` (a checkpoint's ``head_config``, a bundle's
+        ``head.json``); a record without ``action_features`` predates the field: its head reads
+        the raw action (``axis_angle``)."""
+        return HeadConfig(
+            latent_dim=d["latent_dim"],
+            action_dim=d["action_dim"],
+            hidden=d["hidden"],
+            action_layers=tuple(d["action_layers"]),
+            trunk_layers=tuple(d["trunk_layers"]),
+            activation=d["activation"],
+            action_features=d.get("action_features", "axis_angle"),
+        )
+
 
 def config_hash(config: object) -> str:
     """sha256 of a configuration's canonical JSON (sorted keys, no spaces)."""

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ from safetensors.torch import save_file
 
 from obtrain.config import HEAD_SCHEMA_VERSION, OUTPUT_NAMES, HeadConfig
 from obtrain.head import OutcomeHead
+from obtrain.provenance import git_commit
 
 MANIFEST = "manifest.json"
 
@@ -55,16 +55,6 @@ def sha256_file(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def git_commit() -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
-
-
 def write_manifest(out_dir: Path, dataset_manifest_hash: str | None = None) -> dict[str, Any]:
     """Hashes every file of the bundle folder (except the manifest) into ``manifest.json``."""
     files = {p.name: sha256_file(p) for p in sorted(out_dir.iterdir()) if p.is_file() and p.name != MANIFEST}
@@ -89,23 +79,6 @@ def write_head_files(model: OutcomeHead, out_dir: Path, config_hash: str) -> Non
     (out_dir / "head.json").write_text(json.dumps(head_spec(model, config_hash), indent=2) + "\n")
 
 
-def _head_config(d: dict[str, Any]) -> HeadConfig:
-    """The head layout recorded in a checkpoint's ``head_config`` or a bundle's ``head.json``.
-
-    A record without ``action_features`` predates the field: its head reads the raw
-    action (``axis_angle``).
-    """
-    return HeadConfig(
-        latent_dim=d["latent_dim"],
-        action_dim=d["action_dim"],
-        hidden=d["hidden"],
-        action_layers=tuple(d["action_layers"]),
-        trunk_layers=tuple(d["trunk_layers"]),
-        activation=d["activation"],
-        action_features=d.get("action_features", "axis_angle"),
-    )
-
-
 def load_head_bundle(bundle: Path) -> OutcomeHead:
     """The PyTorch head of an exported bundle (the inverse of :func:`write_head_files`), in eval mode.
 
@@ -115,7 +88,7 @@ def load_head_bundle(bundle: Path) -> OutcomeHead:
     from safetensors.torch import load_file
 
     spec = json.loads((bundle / "head.json").read_text())
-    model = OutcomeHead(_head_config(spec))
+    model = OutcomeHead(HeadConfig.from_dict(spec))
     missing, unexpected = model.load_state_dict(load_file(str(bundle / "head.safetensors")), strict=False)
     if set(missing) != {"action_mean", "action_std"} or unexpected:
         raise ValueError(
@@ -148,7 +121,7 @@ def load_checkpoint(path: Path) -> tuple[OutcomeHead, str]:
     for key in ("head_config", "head_state"):
         if key not in ckpt:
             raise ValueError(f"{path}: checkpoint lacks {key!r}")
-    model = OutcomeHead(_head_config(ckpt["head_config"]))
+    model = OutcomeHead(HeadConfig.from_dict(ckpt["head_config"]))
     model.load_state_dict(ckpt["head_state"])
     return model, str(ckpt.get("config_hash", ""))
 

@@ -54,7 +54,6 @@ from torch import nn
 from obtrain.config import FitConfig, HeadConfig
 from obtrain.data import Dataset, Fold, load_dataset
 from obtrain.encoder import Encoder, build_encoder
-from obtrain.export import git_commit
 from obtrain.head import OutcomeHead
 from obtrain.infer import NATIVE_BF16_FLAGS, cpu_info
 from obtrain.loss import (
@@ -67,6 +66,7 @@ from obtrain.loss import (
     scene_weights,
 )
 from obtrain.metrics import action_response, pooled_auc, within_scene_auc
+from obtrain.provenance import git_commit
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
@@ -749,14 +749,7 @@ def load_run(run: Path) -> tuple[OutcomeModel, FitConfig, dict[str, Any]]:
         raise FileNotFoundError(f"{path}: no checkpoint")
     ckpt = torch.load(path, map_location="cpu", weights_only=False)
     config = fit_config_from_dict(ckpt["fit_config"], str(path))
-    hc = ckpt["head_config"]
-    head_cfg = HeadConfig(
-        latent_dim=hc["latent_dim"],
-        hidden=hc["hidden"],
-        action_layers=tuple(hc["action_layers"]),
-        trunk_layers=tuple(hc["trunk_layers"]),
-        action_features=hc.get("action_features", "axis_angle"),
-    )
+    head_cfg = HeadConfig.from_dict(ckpt["head_config"])
     encoder = build_encoder(config.model, tuple(ckpt["view_shape"]))
     encoder.load_state_dict(ckpt["encoder_state"])
     head = OutcomeHead(head_cfg)
