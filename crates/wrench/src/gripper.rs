@@ -57,6 +57,7 @@ impl GripperConfig {
             reason: e.to_string(),
         })?;
         let r = Reader { file, table };
+        r.refuse_unknown()?;
         let cfg = Self {
             name: r.string("gripper", "name")?,
             max_opening_m: r.positive("gripper", "max_opening_m")?,
@@ -93,7 +94,45 @@ struct Reader {
     table: toml::Table,
 }
 
+/// The tables of a gripper file and their keys; anything else is refused.
+const KNOWN: [(&str, &[&str]); 3] = [
+    (
+        "gripper",
+        &[
+            "name",
+            "max_opening_m",
+            "pad_half_width_m",
+            "pad_half_height_m",
+            "jaw_depth_m",
+            "finger_thickness_m",
+            "max_grip_force_n",
+        ],
+    ),
+    ("contact", &["patch_rows", "patch_cols", "pad_compliance_m"]),
+    ("lift", &["lift_height_m", "gravity_m_s2"]),
+];
+
 impl Reader {
+    /// An unknown table or key (a misspelt one would otherwise be ignored) is an error naming it.
+    fn refuse_unknown(&self) -> Result<(), Error> {
+        for (name, value) in &self.table {
+            let Some((_, keys)) = KNOWN.iter().find(|(section, _)| section == name) else {
+                let known: Vec<&str> = KNOWN.iter().map(|(section, _)| *section).collect();
+                return Err(Error::InvalidConfig {
+                    file: self.file.clone(),
+                    field: name.clone(),
+                    reason: format!("unknown table (known: {})", known.join(", ")),
+                });
+            };
+            if let Some(table) = value.as_table() {
+                if let Some(key) = table.keys().find(|k| !keys.contains(&k.as_str())) {
+                    return Err(self.invalid(name, key, format!("unknown key (known: {})", keys.join(", "))));
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn invalid(&self, section: &str, key: &str, reason: String) -> Error {
         Error::InvalidConfig { file: self.file.clone(), field: format!("{section}.{key}"), reason }
     }

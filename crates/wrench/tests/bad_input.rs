@@ -111,6 +111,9 @@ fn config_errors_name_file_and_field() {
         ("patch_rows = 3", "patch_rows = 0", "contact.patch_rows"),
         ("max_grip_force_n = 20.0", "max_grip_force_n = \"strong\"", "gripper.max_grip_force_n"),
         ("jaw_depth_m = 0.045", "jaw_depth_m = 0.001", "gripper.jaw_depth_m"),
+        // every config loader refuses unknown keys: a misspelt key is named, not ignored
+        ("jaw_depth_m = 0.045", "jaw_depth_m = 0.045\njaw_dept_m = 0.05", "gripper.jaw_dept_m"),
+        ("[lift]", "[lifts]\nx = 1\n[lift]", "lifts"),
     ];
     for (from, to, field) in cases {
         assert!(text.contains(from), "{from}");

@@ -133,3 +133,23 @@ def test_cli_reports_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     rc = main(["generate", "--config", str(TINY), "--out", str(tmp_path / "o"), "--shard", "3/2"])
     assert rc == 2
     assert "--shard 3/2" in capsys.readouterr().err
+
+
+def test_gripper_file_read_by_the_crate_parser(tmp_path: Path) -> None:
+    # One parser of configs/gripper.toml (the wrench crate's, through the bindings): the simulator's
+    # geometry is the crate's, and a bad file is refused naming the file and the field.
+    from obsim.config import load_gripper_geometry
+
+    good = repository_root() / "configs" / "gripper.toml"
+    geo = load_gripper_geometry(good)
+    assert (geo.max_opening_m, geo.jaw_depth_m, geo.max_grip_force_n) == (0.08, 0.045, 20.0)
+    text = good.read_text()
+    for old, new, field in (
+        ("jaw_depth_m = 0.045", "jaw_depth_m = -1", "gripper.jaw_depth_m"),
+        ("pad_half_width_m = 0.011\n", "", "gripper.pad_half_width_m"),
+        ("jaw_depth_m = 0.045", "jaw_depth_m = 0.045\njaw_dept_m = 0.05", "gripper.jaw_dept_m"),
+    ):
+        bad = tmp_path / "gripper.toml"
+        bad.write_text(text.replace(old, new))
+        with pytest.raises(ConfigError, match=rf"gripper.toml.*{field}"):
+            load_gripper_geometry(bad)

@@ -345,21 +345,14 @@ class GripperGeometry:
 
 
 def load_gripper_geometry(path: str | Path) -> GripperGeometry:
-    """Reads the finger geometry from the gripper file shared with the wrench crate."""
-    p = Path(path)
+    """The finger geometry of the gripper file shared with the wrench crate, read by the crate's own
+    parser (``outcome_bottleneck.wrench.Gripper.load``: every key required and checked, unknown
+    tables and keys refused), so that the simulator and the analytic tier cannot read one file two
+    ways. A file the crate refuses raises :class:`ConfigError` with its message (file and field)."""
+    from outcome_bottleneck import wrench
+
     try:
-        raw = tomllib.loads(p.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read gripper configuration: {e}") from None
-    g = raw.get("gripper")
-    if not isinstance(g, dict):
-        raise ConfigError(f"{p}: missing table 'gripper'")
-    values = {}
-    for f in fields(GripperGeometry):
-        if f.name not in g:
-            raise ConfigError(f"{p}: missing key 'gripper.{f.name}'")
-        v = _check_number(str(p), f"gripper.{f.name}", g[f.name], float)
-        if v <= 0:
-            raise ConfigError(f"{p}: invalid value of 'gripper.{f.name}': must be > 0")
-        values[f.name] = v
-    return GripperGeometry(**values)
+        g = wrench.Gripper.load(Path(path)).to_dict()
+    except wrench.WrenchError as e:
+        raise ConfigError(str(e)) from None
+    return GripperGeometry(**{f.name: float(g[f.name]) for f in fields(GripperGeometry)})
