@@ -124,10 +124,10 @@ impl Reader {
                     reason: format!("unknown table (known: {})", known.join(", ")),
                 });
             };
-            if let Some(table) = value.as_table() {
-                if let Some(key) = table.keys().find(|k| !keys.contains(&k.as_str())) {
-                    return Err(self.invalid(name, key, format!("unknown key (known: {})", keys.join(", "))));
-                }
+            if let Some(table) = value.as_table()
+                && let Some(key) = table.keys().find(|k| !keys.contains(&k.as_str()))
+            {
+                return Err(self.invalid(name, key, format!("unknown key (known: {})", keys.join(", "))));
             }
         }
         Ok(())
