@@ -135,7 +135,7 @@ def test_eval_config_refuses_unknown_keys() -> None:
 def test_e6_on_the_ring_oracle_with_its_bayes_reference(tmp_path: Path) -> None:
     # E6 on the ring oracle (obsim synthetic --views 8, docs/sim.md): vector ring views, alpha_omega
     # trained by E6, and the Bayes reference whose view choice bounds every other one. The config is
-    # read through the [eval]-only file form of `obtrain eval --config` (configs/study/e6-ring.toml).
+    # read through the [eval]-only file form of `obtrain eval --config` (configs/eval/e6-ring.toml).
     from obsim.synthetic import generate_synthetic
 
     data, run = tmp_path / "ring", tmp_path / "run"
@@ -168,3 +168,19 @@ def test_e6_on_the_ring_oracle_with_its_bayes_reference(tmp_path: Path) -> None:
     generate_synthetic(single, {"train": 8, "val": 8, "cal": 8, "test": 8}, seed=2)
     with pytest.raises(ExperimentInputError, match="one view per scene"):
         e6.active_perception(tmp_path / "out", single, EvalConfig.from_dict({}))
+
+
+def test_eval_only_config_files_load_and_refuse_unknown_keys(tmp_path: Path) -> None:
+    # `obtrain eval --config` takes a file with only an [eval] table (configs/eval/*.toml); each
+    # shipped one loads, and a misspelt key is refused naming the file.
+    from obtrain.cli import _eval_table
+    from obtrain.experiments.common import ExperimentInputError
+
+    shipped = sorted((REPO / "configs/eval").glob("*.toml"))
+    assert shipped
+    for path in shipped:
+        assert EvalConfig.from_dict(_eval_table(path)).bootstrap >= 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[eval]\nbootstrap = 10\nbootstrap_sed = 1\n")
+    with pytest.raises(ExperimentInputError, match=r"bad.toml.*unknown key 'bootstrap_sed'"):
+        _eval_table(bad)

@@ -143,7 +143,7 @@ def _sense_threshold(args: argparse.Namespace) -> int:
 
 def _eval_table(path: Path) -> dict[str, object]:
     """The ``[eval]`` table of a study config, or of a file that holds only an ``[eval]`` table
-    (e.g. configs/study/e6-ring.toml); unknown keys are refused naming the file."""
+    (e.g. configs/eval/e6-ring.toml); unknown keys are refused naming the file."""
     import tomllib
 
     from obtrain.experiments.common import EvalConfig, ExperimentInputError
