@@ -21,7 +21,10 @@ REPO = Path(__file__).resolve().parents[3]
 TRAIN_CONFIGS = sorted((REPO / "configs" / "train").rglob("*.toml"))
 ACQUISITION = REPO / "configs" / "train" / "acquisition.toml"
 #: configs/train files of another command than ``obtrain fit``, with that command's loader.
-NON_FIT_CONFIGS: dict[Path, Callable[[Path], object]] = {ACQUISITION: load_acquisition_config}
+NON_FIT_CONFIGS: dict[Path, Callable[[Path], object]] = {
+    ACQUISITION: load_acquisition_config,
+    REPO / "configs" / "train" / "acquisition-ring.toml": load_acquisition_config,
+}
 
 
 @pytest.mark.parametrize("path", [p for p in TRAIN_CONFIGS if p not in NON_FIT_CONFIGS], ids=lambda p: p.name)
