@@ -19,7 +19,12 @@ use pyo3::types::{PyDict, PyFrozenSet};
 
 use crate::convert::{floats, type_name};
 
-create_exception!(outcome_bottleneck.conformal, ConformalError, PyValueError, "Base class of every conformal error.");
+create_exception!(
+    outcome_bottleneck.conformal,
+    ConformalError,
+    crate::OutcomeBottleneckError,
+    "Base class of every conformal error."
+);
 create_exception!(
     outcome_bottleneck.conformal,
     NonFiniteScoreError,

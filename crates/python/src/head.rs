@@ -11,7 +11,12 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
-create_exception!(outcome_bottleneck, HeadError, PyValueError, "Base class of every outcome-head error.");
+create_exception!(
+    outcome_bottleneck,
+    HeadError,
+    crate::OutcomeBottleneckError,
+    "Base class of every outcome-head error."
+);
 create_exception!(outcome_bottleneck, BundleIoError, HeadError, "A bundle file could not be read.");
 create_exception!(outcome_bottleneck, BundleJsonError, HeadError, "A bundle JSON file is invalid.");
 create_exception!(outcome_bottleneck, SchemaVersionError, HeadError, "head.json has an unknown schema_version.");

@@ -21,7 +21,12 @@ use wrench::{
 
 use crate::convert::floats;
 
-create_exception!(outcome_bottleneck.wrench, WrenchError, PyValueError, "Base class of every wrench error.");
+create_exception!(
+    outcome_bottleneck.wrench,
+    WrenchError,
+    crate::OutcomeBottleneckError,
+    "Base class of every wrench error."
+);
 create_exception!(
     outcome_bottleneck.wrench,
     NonFiniteStateError,

@@ -8,7 +8,10 @@
   :mod:`outcome_bottleneck.wrench` (crate ``wrench``).
 
 The bindings only convert types and errors; each Rust error variant is one
-exception class here.
+exception class here. Every exception derives from :class:`OutcomeBottleneckError`
+(a :class:`ValueError`) through its area's base: :class:`HeadError`,
+:class:`outcome_bottleneck.conformal.ConformalError` and
+:class:`outcome_bottleneck.wrench.WrenchError`.
 """
 
 from outcome_bottleneck._native import (
@@ -26,6 +29,7 @@ from outcome_bottleneck._native import (
     Mixture,
     NonFiniteInputError,
     NonFiniteWeightError,
+    OutcomeBottleneckError,
     ProbeDivergedError,
     SafetensorsError,
     SchemaVersionError,
@@ -53,6 +57,7 @@ __all__ = [
     "Mixture",
     "NonFiniteInputError",
     "NonFiniteWeightError",
+    "OutcomeBottleneckError",
     "ProbeDivergedError",
     "SafetensorsError",
     "SchemaVersionError",

@@ -4,6 +4,8 @@ from typing import Literal, TypedDict, final
 import numpy as np
 import numpy.typing as npt
 
+from outcome_bottleneck import OutcomeBottleneckError
+
 _Float = npt.NDArray[np.float64] | npt.NDArray[np.float32] | list[float]
 _Labels = npt.NDArray[np.bool_] | npt.NDArray[np.integer] | list[int]
 _Bools = npt.NDArray[np.bool_] | list[bool]
@@ -11,7 +13,7 @@ _Protocol = Literal["one-per-scene", "all-pairs", "selected-action"]
 _Regime = Literal["order-statistic", "full-set", "empty-set"]
 _Rule = Literal["singleton", "above-threshold"]
 
-class ConformalError(ValueError): ...
+class ConformalError(OutcomeBottleneckError): ...
 class NonFiniteScoreError(ConformalError): ...
 class ScoreOutOfRangeError(ConformalError): ...
 class InvalidLabelError(ConformalError): ...

@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from outcome_bottleneck import OutcomeBottleneckError
+
 STATE_DIM: int
 ACTION_DIM: int
 N_DIRECTIONS: int
@@ -15,7 +17,7 @@ MISS_CODES: dict[int, str]
 ArrayF = npt.NDArray[np.float64]
 FloatArray = npt.NDArray[np.float64] | npt.NDArray[np.float32]
 
-class WrenchError(ValueError): ...
+class WrenchError(OutcomeBottleneckError): ...
 class NonFiniteStateError(WrenchError): ...
 class NonFiniteActionError(WrenchError): ...
 class NonPositiveExtentError(WrenchError): ...
