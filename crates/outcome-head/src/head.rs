@@ -304,37 +304,79 @@ impl Head {
             std::mem::swap(&mut emb, &mut spare);
         }
 
-        // FiLM parameters, once per latent sample.
-        grow(&mut scratch.gamma, k * emb_width);
-        grow(&mut scratch.beta, k * emb_width);
-        self.gamma.apply(z, k, &mut scratch.gamma, false);
-        for g in &mut scratch.gamma[..k * emb_width] {
-            *g += 1.0;
-        }
-        self.beta.apply(z, k, &mut scratch.beta, false);
-
-        // Trunk over all pairs.
+        // FiLM parameters once per latent sample, the cross product, the trunk over all pairs.
         let pairs = k * n_a;
         let w = widest(&self.trunk).max(emb_width);
         grow(&mut scratch.pairs[0], pairs * w);
         grow(&mut scratch.pairs[1], pairs * w);
         let [p0, p1] = &mut scratch.pairs;
-        let mut h: &mut Vec<f32> = p0;
-        let mut spare: &mut Vec<f32> = p1;
+        self.film_rows(z, k, &emb[..n_a * emb_width], n_a, &mut scratch.gamma, &mut scratch.beta, p0);
+        self.trunk_rows(p0, p1, pairs, out, None);
+        Ok(())
+    }
+
+    /// FiLM over the cross product of `k` latent rows `z` (k x d) and `n_a`
+    /// action embeddings `emb` (n_a x E): row `kk * n_a + j` of `h` is
+    /// `(1 + W_g z_kk + b_g) * e_j + W_b z_kk + b_b`; `gamma` and `beta` are
+    /// work buffers. Shared by [`Head::forward`] and the probe likelihood, so
+    /// both compute the same bits.
+    pub(crate) fn film_rows(
+        &self,
+        z: &[f32],
+        k: usize,
+        emb: &[f32],
+        n_a: usize,
+        gamma: &mut Vec<f32>,
+        beta: &mut Vec<f32>,
+        h: &mut [f32],
+    ) {
+        let width = self.gamma.n_out;
+        grow(gamma, k * width);
+        grow(beta, k * width);
+        self.gamma.apply(z, k, gamma, false);
+        for g in &mut gamma[..k * width] {
+            *g += 1.0;
+        }
+        self.beta.apply(z, k, beta, false);
         kernels::film(
             self.isa(),
-            &scratch.gamma[..k * emb_width],
-            &scratch.beta[..k * emb_width],
-            &emb[..n_a * emb_width],
-            emb_width,
-            &mut h[..pairs * emb_width],
+            &gamma[..k * width],
+            &beta[..k * width],
+            &emb[..n_a * width],
+            width,
+            &mut h[..k * n_a * width],
         );
+    }
+
+    /// The trunk and the output layer over `rows` FiLM rows in `h` (rows x E)
+    /// into `out` (rows x 6); `h` and `spare` are ping-pong buffers of at
+    /// least rows x the widest layer (their contents are overwritten). With
+    /// `pre`, each trunk layer's pre-activation `T_i h + t_i` is pushed there
+    /// (the probe's reverse pass needs them) and the SiLU runs after the bias
+    /// instead of inside the matrix product's epilogue: the same bits either
+    /// way (`kernels::bias_silu` is `add_bias` then `silu`, tested).
+    pub(crate) fn trunk_rows(
+        &self,
+        h: &mut Vec<f32>,
+        spare: &mut Vec<f32>,
+        rows: usize,
+        out: &mut [f32],
+        mut pre: Option<&mut Vec<Vec<f32>>>,
+    ) {
+        let (mut h, mut spare) = (h, spare);
         for layer in &self.trunk {
-            layer.apply(h, pairs, spare, true);
+            let n = rows * layer.n_out;
+            match pre.as_mut() {
+                None => layer.apply(h, rows, spare, true),
+                Some(keep) => {
+                    layer.apply(h, rows, spare, false);
+                    keep.push(spare[..n].to_vec());
+                    kernels::silu(self.isa(), &mut spare[..n]);
+                }
+            }
             std::mem::swap(&mut h, &mut spare);
         }
-        self.out.apply(h, pairs, out, false);
-        Ok(())
+        self.out.apply(h, rows, out, false);
     }
 
     /// [`Head::forward`] into a new vector with its own scratch.

@@ -53,6 +53,22 @@ fn bias_silu_body(y: &mut [f32], bias: &[f32]) {
 }
 
 #[inline(always)]
+fn silu_body(y: &mut [f32]) {
+    for v in y.iter_mut() {
+        let x = *v;
+        *v = x / (1.0 + exp_f32(-x));
+    }
+}
+
+/// The logistic function with the kernels' exp, `1 / (1 + exp(-x))`: the
+/// sigmoid of the SiLU the kernels compute (its derivative in the probe's
+/// reverse pass).
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp_f32(-x))
+}
+
+#[inline(always)]
 fn bias_body(y: &mut [f32], bias: &[f32]) {
     for row in y.chunks_exact_mut(bias.len()) {
         for (v, &b) in row.iter_mut().zip(bias) {
@@ -129,6 +145,12 @@ dispatch! {
 }
 
 dispatch! {
+    /// SiLU in place, the arithmetic of [`bias_silu`] after its bias:
+    /// `y = y / (1 + exp(-y))`.
+    pub fn silu(y: &mut [f32]) => silu_body
+}
+
+dispatch! {
     /// FiLM over the cross product: row `k * N_a + j` of `out` is
     /// `gamma[k] * emb[j] + beta[k]` (all rows `width` wide).
     pub fn film(gamma: &[f32], beta: &[f32], emb: &[f32], width: usize, out: &mut [f32]) => film_body
@@ -136,7 +158,7 @@ dispatch! {
 
 /// `silu(x)` of one value with the same arithmetic as [`bias_silu`].
 #[cfg(test)]
-fn silu(x: f32) -> f32 {
+fn silu_scalar(x: f32) -> f32 {
     x / (1.0 + exp_f32(-x))
 }
 
@@ -161,10 +183,10 @@ mod tests {
 
     #[test]
     fn silu_limits() {
-        assert_eq!(silu(0.0), 0.0);
-        assert!((silu(30.0) - 30.0).abs() < 1e-6);
-        assert!(silu(-100.0).abs() < 1e-30);
-        assert!((silu(1.0) - 0.731_058_6).abs() < 1e-6);
+        assert_eq!(silu_scalar(0.0), 0.0);
+        assert!((silu_scalar(30.0) - 30.0).abs() < 1e-6);
+        assert!(silu_scalar(-100.0).abs() < 1e-30);
+        assert!((silu_scalar(1.0) - 0.731_058_6).abs() < 1e-6);
     }
 
     #[test]
@@ -180,6 +202,16 @@ mod tests {
                 fast.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
                 slow.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
                 "{}",
+                isa.name()
+            );
+            // the bias, then SiLU on its own: the same bits as the fused epilogue
+            let mut split = base.clone();
+            add_bias(isa, &mut split, &bias);
+            silu(isa, &mut split);
+            assert_eq!(
+                split.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                slow.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                "split {}",
                 isa.name()
             );
         }

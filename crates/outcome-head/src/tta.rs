@@ -30,6 +30,7 @@
 
 use crate::error::{Error, Result};
 use crate::head::Head;
+use crate::kernels;
 use crate::mixture::{LogLik, Outcome, rng_for, sigmoid, standard_normals};
 
 /// A likelihood `p(y_p | z)` of one observed probe outcome, as a function of z.
@@ -325,26 +326,16 @@ impl ProbeLikelihood for HeadProbe<'_> {
     fn nll_grad(&self, z: &[f32], m: usize, nll: &mut [f64], grad: &mut [f32]) {
         let h = self.head;
         let width = h.gamma.n_out;
-        // Forward, keeping each trunk layer's pre-activation.
-        let mut gamma = vec![0.0; m * width];
-        let mut beta = vec![0.0; m * width];
-        h.gamma.apply(z, m, &mut gamma, false);
-        h.beta.apply(z, m, &mut beta, false);
-        let mut act = vec![0.0; m * width];
-        for ((a, g), b) in act.chunks_exact_mut(width).zip(gamma.chunks_exact(width)).zip(beta.chunks_exact(width)) {
-            for c in 0..width {
-                a[c] = (1.0 + g[c]) * self.emb[c] + b[c];
-            }
-        }
+        // Forward: the head's own FiLM and trunk (Head::forward's code, so the
+        // probe likelihood is the model the node scores with, bit for bit),
+        // keeping each trunk layer's pre-activation.
+        let w = h.trunk.iter().map(|l| l.n_out).max().unwrap_or(0).max(width);
+        let (mut gamma, mut beta) = (Vec::new(), Vec::new());
+        let (mut act, mut spare) = (vec![0.0; m * w], vec![0.0; m * w]);
+        h.film_rows(z, m, &self.emb, 1, &mut gamma, &mut beta, &mut act);
         let mut pre = Vec::with_capacity(h.trunk.len());
-        for layer in &h.trunk {
-            let mut u = vec![0.0; m * layer.n_out];
-            layer.apply(&act, m, &mut u, false);
-            act = u.iter().map(|&x| x * sigmoid(x)).collect();
-            pre.push(u);
-        }
         let mut out = vec![0.0; m * 6];
-        h.out.apply(&act, m, &mut out, false);
+        h.trunk_rows(&mut act, &mut spare, m, &mut out, Some(&mut pre));
 
         // Reverse mode.
         let mut g_out = vec![0.0_f32; m * 6];
@@ -359,7 +350,7 @@ impl ProbeLikelihood for HeadProbe<'_> {
         h.out.backward(&g_out, m, &mut g_act);
         for (layer, u) in h.trunk.iter().zip(&pre).rev() {
             for (g, &x) in g_act.iter_mut().zip(u) {
-                let s = sigmoid(x);
+                let s = kernels::sigmoid(x); // the SiLU's own sigmoid (kernels.rs)
                 *g *= s * (1.0 + x * (1.0 - s));
             }
             let mut g_in = vec![0.0; m * layer.n_in];

@@ -84,3 +84,30 @@ fn probe_update_matches_the_recorded_values() {
         close(&format!("{tag} mean_shift"), &json!([n["mean_shift"]]), &json!([b["mean_shift"]]));
     }
 }
+
+/// The probe likelihood runs the head's own forward (one implementation, issue 17): at any latent
+/// rows its NLL is, bit for bit, minus the log-likelihood of `Head::forward`'s outputs for the
+/// probe action, on every golden head and every ISA path.
+#[test]
+fn probe_likelihood_is_the_scoring_forward() {
+    use outcome_head::{Isa, LogLik, N_OUTPUTS, ProbeLikelihood};
+    for case in ["d64-default", "d32-layers", "d32-rot6d", "d16-default"] {
+        let loaded = Head::load(common::golden(case)).unwrap();
+        for isa in Isa::ALL.into_iter().filter(|i| i.supported()) {
+            let head = loaded.with_isa(isa).unwrap();
+            let d = head.latent_dim();
+            let m = 5;
+            let z: Vec<f32> = (0..m * d).map(|i| wave(i, 7)).collect();
+            let action: Vec<f32> = (0..7).map(|j| 0.3 * wave(j, 9)).collect();
+            let outcome = Outcome { success: true, margin: 0.02, slip: 0.01 };
+            let probe = outcome_head::HeadProbe::new(&head, &action, outcome).unwrap();
+            let (mut nll, mut grad) = (vec![0.0; m], vec![0.0; m * d]);
+            probe.nll_grad(&z, m, &mut nll, &mut grad);
+            let out = head.forward_vec(&z, m, &action, 1).unwrap();
+            for (i, got) in nll.iter().enumerate() {
+                let want = -LogLik::of(&out[i * N_OUTPUTS..(i + 1) * N_OUTPUTS], outcome).total();
+                assert_eq!(got.to_bits(), want.to_bits(), "{case} {} row {i}", isa.name());
+            }
+        }
+    }
+}
