@@ -60,12 +60,12 @@ fn silu_body(y: &mut [f32]) {
     }
 }
 
-/// The logistic function with the kernels' exp, `1 / (1 + exp(-x))`: the
-/// sigmoid of the SiLU the kernels compute (its derivative in the probe's
-/// reverse pass).
-#[inline]
-pub fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + exp_f32(-x))
+#[inline(always)]
+fn silu_backward_body(g: &mut [f32], u: &[f32]) {
+    for (g, &x) in g.iter_mut().zip(u) {
+        let s = 1.0 / (1.0 + exp_f32(-x));
+        *g *= s * (1.0 + x * (1.0 - s));
+    }
 }
 
 #[inline(always)]
@@ -142,6 +142,12 @@ dispatch! {
 dispatch! {
     /// `y[r, c] += bias[c]` over a row-major matrix `bias.len()` wide.
     pub fn add_bias(y: &mut [f32], bias: &[f32]) => bias_body
+}
+
+dispatch! {
+    /// The reverse pass of SiLU: `g *= silu'(u)` with `silu'(u) = s (1 + u (1 - s))`,
+    /// `s = 1 / (1 + exp(-u))` by the kernels' own exp (that of [`silu`]).
+    pub fn silu_backward(g: &mut [f32], u: &[f32]) => silu_backward_body
 }
 
 dispatch! {

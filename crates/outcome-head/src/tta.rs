@@ -349,10 +349,7 @@ impl ProbeLikelihood for HeadProbe<'_> {
         let mut g_act = vec![0.0; m * h.out.n_in];
         h.out.backward(&g_out, m, &mut g_act);
         for (layer, u) in h.trunk.iter().zip(&pre).rev() {
-            for (g, &x) in g_act.iter_mut().zip(u) {
-                let s = kernels::sigmoid(x); // the SiLU's own sigmoid (kernels.rs)
-                *g *= s * (1.0 + x * (1.0 - s));
-            }
+            kernels::silu_backward(h.isa(), &mut g_act, u);
             let mut g_in = vec![0.0; m * layer.n_in];
             layer.backward(&g_act, m, &mut g_in);
             g_act = g_in;
