@@ -414,11 +414,25 @@ def corpus_info(data: Path) -> dict[str, Any]:
     return {"data": str(data), "corpus": str(corpus), "manifest_hash": ds.manifest_hash, "scenes": folds}
 
 
+def portable_paths(obj: Any, root: Path) -> Any:
+    """Every string that is an absolute path inside ``root`` made relative to it, recursively,
+    so that results name ``runs/...`` and not the machine's checkout; other values as they are."""
+    prefix = str(root.resolve()).rstrip("/") + "/"
+    if isinstance(obj, dict):
+        return {k: portable_paths(v, root) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [portable_paths(v, root) for v in obj]
+    if isinstance(obj, str) and obj.startswith(prefix):
+        return obj[len(prefix) :]
+    return obj
+
+
 def write_results(out: Path, experiment: str, result: dict[str, Any]) -> dict[str, Any]:
-    """Adds the envelope, cleans to strict JSON and writes ``out/<experiment>.json``."""
+    """Adds the envelope, cleans to strict JSON, makes the paths under the working directory
+    relative to it (:func:`portable_paths`) and writes ``out/<experiment>.json``."""
     out.mkdir(parents=True, exist_ok=True)
     full = {"schema_version": SCHEMA_VERSION, "experiment": experiment, **result}
-    full = dict(json_clean(full))
+    full = dict(portable_paths(json_clean(full), Path.cwd()))
     (out / f"{experiment}.json").write_text(json.dumps(full, indent=2, allow_nan=False) + "\n")
     return full
 

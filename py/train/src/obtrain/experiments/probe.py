@@ -231,10 +231,12 @@ def probe_update(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> dict[s
 def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[str, Any]:
     """The probe update alone (``run_dir``: a synthetic-oracle run or bundle, ``data``: its corpus);
     writes ``out/E6-probe.json``."""
-    from obtrain.experiments.common import json_clean, resolve_bundle
+    from obtrain.experiments.common import json_clean, portable_paths, resolve_bundle
 
     cfg = EvalConfig.from_dict(cfg_dict)
-    res = json_clean(probe_update(resolve_bundle(run_dir, out / "_cache"), data, out, cfg))
+    res = portable_paths(
+        json_clean(probe_update(resolve_bundle(run_dir, out / "_cache"), data, out, cfg)), Path.cwd()
+    )
     out.mkdir(parents=True, exist_ok=True)
     (out / "E6-probe.json").write_text(json.dumps(res, indent=2, allow_nan=False) + "\n")
     return dict(res)
