@@ -87,6 +87,14 @@ impl Pool {
         self.handles.len()
     }
 
+    /// [`Pool::run`] over closures of one type (the per-block closures of a
+    /// decision): `tasks[0]` here, `tasks[i]` on worker i - 1.
+    pub fn run_each<F: FnMut() + Send>(&self, tasks: &mut [F]) {
+        let mut dyns: Vec<&mut (dyn FnMut() + Send)> =
+            tasks.iter_mut().map(|t| t as &mut (dyn FnMut() + Send)).collect();
+        self.run(&mut dyns);
+    }
+
     /// Runs `tasks[0]` on the calling thread and `tasks[i]` on worker i - 1
     /// (on the calling thread, after `tasks[0]`, where there is no such
     /// worker), and returns when all have finished. A panic in any task is
@@ -192,10 +200,7 @@ mod tests {
                     }
                 })
                 .collect();
-            let mut dyns: Vec<&mut (dyn FnMut() + Send)> =
-                tasks.iter_mut().map(|t| t as &mut (dyn FnMut() + Send)).collect();
-            pool.run(&mut dyns);
-            drop(dyns);
+            pool.run_each(&mut tasks);
             drop(tasks);
             assert_eq!(out, [round * 10, round * 10 + 1, round * 10 + 2, round * 10 + 3]);
             assert_eq!(names[1].as_deref(), Some("ob-score-1"));

@@ -109,11 +109,8 @@ fn mixture(
             .zip(&mut results)
             .map(|(((z, out), sc), res)| move || *res = head.forward(z, z.len() / d, cand, n_a, out, sc))
             .collect();
-        let mut dyns: Vec<&mut (dyn FnMut() + Send)> =
-            tasks.iter_mut().map(|t| t as &mut (dyn FnMut() + Send)).collect();
         // Block 0 on this thread, block i on the engine's worker i - 1.
-        pool.run(&mut dyns);
-        drop(dyns);
+        pool.run_each(&mut tasks);
         drop(tasks);
         // The first error in block order.
         results.into_iter().collect::<outcome_head::Result<Vec<()>>>()?;
