@@ -8,14 +8,14 @@ One cycle = preprocess (rendered u8 RGB + metres depth -> the encoder's input te
 (``obtrain.infer``, to (mu, logvar) as floats) + IPC and the node's decision (a LatentMsg with
 8 candidates published over iceoryx2 to a ``decision-node run`` this script starts on a unique
 prefix with the fixture bundle, until its DecisionMsg is received). Rendering is left out (it
-is the simulator's; ``obsim closed-loop`` reports it apart).
+is the simulator's; ``obtrain closed-loop`` reports it apart).
 
 Encoders: ``resnet18`` (configs/train/paper.toml: features 256) and ``small_cnn`` (the demo's
 features 64), seeded random weights, latent d = 64 (the fixture bundle's head, which the node
 scores with), 96x96 RGB-D views; every path of ``obtrain.infer.PATHS`` (the bf16 ones where the
 CPU has native bf16, the compiled ones where torch inductor can build them; the first
 compilation fills inductor's cache, later runs reuse it). For every (encoder, views, threads):
-first the sensor's own ``auto`` choice is made exactly as ``obsim closed-loop`` makes it at
+first the sensor's own ``auto`` choice is made exactly as ``obtrain closed-loop`` makes it at
 start (a short measured warm-up, ``obtrain.infer.choose_paths``); then every path is measured
 side by side, interleaved round-robin (``--reps`` rounds), each cycle timed end to end; the
 chosen path's cycle p50 is compared with the fastest path's (``chosen_within_10pct``;
@@ -198,8 +198,8 @@ def main() -> int:
     tmp = tempfile.TemporaryDirectory()
     log = Path(tmp.name) / "cycle.mcap"
     if not args.no_node:
-        from obsim.closed_loop import NodeProcess
         from obsim.msg import Services
+        from obtrain.closed_loop import NodeProcess
 
         if not args.node.exists():
             print(
@@ -286,7 +286,7 @@ def main() -> int:
 
     node_ms: dict[tuple[str, int, int, str], list[float]] = {}
     if node is not None:
-        from obsim.closed_loop import node_recv_to_publish_ms
+        from obtrain.closed_loop import node_recv_to_publish_ms
 
         for s, ms in node_recv_to_publish_ms(log).items():
             if s in ipc.owner:

@@ -1,8 +1,7 @@
-"""No import circle inside a Python package of the project: for obtrain and obsim, every
+"""No import circle inside a Python package of the project: for obdata, obsim and obtrain, every
 ``import`` / ``from ... import`` of the package's own modules (at module level or inside a
-function) forms a graph without cycles. The packages still import each other (the closed loop's
-sensor node uses obtrain's encoder, obtrain's simulator experiments use obsim): that circle
-between the packages is the one left (docs/ARCHITECTURE.md)."""
+function) forms a graph without cycles. Between the packages the imports run one way
+(``tests/test_layers.py``; docs/ARCHITECTURE.md, "Python layers")."""
 
 from __future__ import annotations
 
@@ -12,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = {"obtrain": ROOT / "py/train/src", "obsim": ROOT / "py/sim/src"}
+PACKAGES = {"obdata": ROOT / "py/data/src", "obtrain": ROOT / "py/train/src", "obsim": ROOT / "py/sim/src"}
 
 
 def _graph(package: str, src: Path) -> dict[str, set[str]]:

@@ -1,4 +1,4 @@
-"""End-to-end closed loop: ``obsim closed-loop --spawn-node`` with the fixture
+"""End-to-end closed loop: ``obtrain closed-loop --spawn-node`` with the fixture
 bundle (its seeded small-CNN encoder and head), real MuJoCo scenes, a real
 decision-node process over iceoryx2 on a unique prefix, and its MCAP log read
 back with the ``mcap`` package, replayed and inspected."""
@@ -16,7 +16,7 @@ import pytest
 
 from .conftest import FIXTURE, ROOT, read_mcap_streaming
 
-pytest.importorskip("obsim.closed_loop")
+pytest.importorskip("obtrain.closed_loop")
 pytest.importorskip("iceoryx2")
 pytest.importorskip("mcap")
 
@@ -29,7 +29,7 @@ def test_closed_loop_four_scenes_against_a_real_node(node_bin: Path, tmp_path: P
     cfg.write_text("[node]\nflush_idle_ms = 50\n\n[decision]\nk = 16\ntau_u = 0.05\nsense_budget = 1\n")
     log, out = tmp_path / "cl.mcap", tmp_path / "cl.json"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "obsim.cli", "closed-loop", "--bundle", str(FIXTURE)]
+    cmd = [sys.executable, "-m", "obtrain.cli", "closed-loop", "--bundle", str(FIXTURE)]
     cmd += ["--scenes", str(SCENES), "--seed", "0", "--prefix", prefix, "--config", "configs/sim/tiny.toml"]
     cmd += ["--spawn-node", str(node_bin), "--node-config", str(cfg), "--node-log", str(log)]
     cmd += ["--out", str(out), "--timeout", "20", "--quiet"]

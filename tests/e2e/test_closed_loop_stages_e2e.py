@@ -1,4 +1,4 @@
-"""The cut-down demo's closed loop (issue 20): ``obsim closed-loop`` as ``make demo`` runs it
+"""The cut-down demo's closed loop (issue 20): ``obtrain closed-loop`` as ``make demo`` runs it
 (``--spawn-node``, ``configs/node.toml``, ``--node-log``, ``--out``, ``--quiet``), with the
 fixture bundle, the tiny sim config and 2 scenes, the encoder path chosen by ``auto`` at 1
 torch thread. Checks the printed stage table, the stage keys of the summary JSON, the logged
@@ -18,7 +18,7 @@ import pytest
 
 from .conftest import FIXTURE, ROOT
 
-pytest.importorskip("obsim.closed_loop")
+pytest.importorskip("obtrain.closed_loop")
 pytest.importorskip("iceoryx2")
 pytest.importorskip("mcap")
 
@@ -35,13 +35,13 @@ STAGE_KEYS = (
 
 
 def test_cut_down_demo_prints_the_stage_table(node_bin: Path, tmp_path: Path) -> None:
-    from obsim.closed_loop import STAGES
+    from obtrain.closed_loop import STAGES
 
     assert tuple(stem for stem, _ in STAGES) == STAGE_KEYS
     prefix = f"e2e-stages-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     log, out = tmp_path / "decisions.mcap", tmp_path / "closed_loop.json"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "obsim.cli", "closed-loop", "--bundle", str(FIXTURE)]
+    cmd = [sys.executable, "-m", "obtrain.cli", "closed-loop", "--bundle", str(FIXTURE)]
     cmd += ["--config", "configs/sim/tiny.toml", "--scenes", str(SCENES), "--seed", "0", "--prefix", prefix]
     cmd += ["--spawn-node", str(node_bin), "--node-config", "configs/node.toml", "--node-log", str(log)]
     cmd += ["--out", str(out), "--quiet", "--torch-threads", "1", "--encoder-path", "auto"]

@@ -21,7 +21,7 @@ import pytest
 
 from .conftest import ROOT
 
-closed_loop = pytest.importorskip("obsim.closed_loop")
+closed_loop = pytest.importorskip("obtrain.closed_loop")
 pytest.importorskip("obtrain.sensing")
 
 SCENES = 4
@@ -86,7 +86,7 @@ def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
     log, result = tmp_path / "decisions.mcap", tmp_path / "closed_loop.json"
     loop = ["--bundle", str(bundle), "--config", sim, "--scenes", str(SCENES), "--seed", "0"]
     node = ["--spawn-node", str(node_bin), "--node-config", str(node_cfg), "--node-log", str(log)]
-    printed = _run([*py, "obsim.cli", "closed-loop", *loop, *node, "--out", str(result), "--quiet"], env)
+    printed = _run([*py, "obtrain.cli", "closed-loop", *loop, *node, "--out", str(result), "--quiet"], env)
     summary = json.loads(result.read_text())["summary"]
     for key in SUMMARY_KEYS:
         assert key in summary, key
@@ -114,7 +114,7 @@ def test_cut_down_demo(node_bin: Path, tmp_path: Path) -> None:
     off_cfg.write_text(text.replace("sense_budget = 1", "sense_budget = 0"))
     off_result, off_log = tmp_path / "closed_loop_nosense.json", tmp_path / "nosense.mcap"
     node_off = ["--spawn-node", str(node_bin), "--node-config", str(off_cfg), "--node-log", str(off_log)]
-    _run([*py, "obsim.cli", "closed-loop", *loop, *node_off, "--out", str(off_result), "--quiet"], env)
+    _run([*py, "obtrain.cli", "closed-loop", *loop, *node_off, "--out", str(off_result), "--quiet"], env)
     cmp_out = tmp_path / "compare.json"
     printed = _run(
         [*py, "obsim.cli", "compare-sensing", str(result), str(off_result), "--out", str(cmp_out)], env

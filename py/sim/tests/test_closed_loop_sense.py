@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from scripted_node import BUNDLE, ScriptedServices
 
-from obsim.closed_loop import ClosedLoop
 from obsim.config import SimConfig
 from obsim.msg import (
     PROBE,
     SENSE_RESPONSE,
 )
+from obtrain.closed_loop import ClosedLoop
 
 
 @pytest.mark.parametrize("probe_feedback", [False, True])

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from scripted_node import BUNDLE, ScriptedServices
 
-from obsim.closed_loop import STAGES, ClosedLoop, SceneRecord, summarise, summary_text
 from obsim.config import SimConfig
 from obsim.msg import SENSE_RESPONSE, LatentMsg
+from obtrain.closed_loop import STAGES, ClosedLoop, SceneRecord, summarise, summary_text
 from obtrain.infer import COMPILED, PATHS, cpu_info, preload_compiler, tolerance
 
 # torch's compiler must be imported before anything renders (obtrain.infer.compiler_status).
@@ -119,11 +119,18 @@ def test_summary_has_the_stage_keys_and_table(
 
 
 def test_the_command_line_offers_every_encoder_path() -> None:
-    # obsim closed-loop --encoder-path spells the choices out (no torch import at parse time):
-    # they must be auto plus exactly obtrain.infer.PATHS, in order.
-    from obsim.cli import ENCODER_PATH_CHOICES, _parser
+    # obtrain closed-loop --encoder-path offers auto plus exactly obtrain.infer.PATHS, in order.
+    from obtrain.cli import build_parser
 
-    assert ENCODER_PATH_CHOICES == ("auto", *PATHS)
     argv = ["closed-loop", "--bundle", "b", "--scenes", "1", "--encoder-path", COMPILED[0]]
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     assert args.encoder_path == COMPILED[0]
+    action = next(
+        a
+        for sub in build_parser()._subparsers._group_actions  # type: ignore[union-attr]
+        for name, p in sub.choices.items()  # type: ignore[union-attr]
+        if name == "closed-loop"
+        for a in p._actions
+        if a.dest == "encoder_path"
+    )
+    assert tuple(action.choices or ()) == ("auto", *PATHS)

@@ -242,8 +242,7 @@ def test_old_corpus_version_refused(tmp_path: Path) -> None:
     readers with the version named, not read with the wrong meaning."""
     import json
 
-    from obsim.dataset import DatasetError, load_manifest
-    from obsim.shards import CORPUS_VERSION
+    from obdata.dataset import CORPUS_VERSION, DatasetError, load_manifest
     from obtrain.data import DatasetError as TrainDatasetError
     from obtrain.data import load_dataset
 

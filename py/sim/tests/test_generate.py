@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from obdata.dataset import load_fold, load_manifest, load_shard, shard_paths
 from obsim.cli import main
 from obsim.config import SimConfig
-from obsim.dataset import load_fold, load_manifest, load_shard, shard_paths
 from obsim.generate import GenerateError, generate
 
 

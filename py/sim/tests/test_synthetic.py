@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from obdata.dataset import load_fold, load_manifest
 from obsim import synthetic
 from obsim.cli import main
-from obsim.dataset import load_fold, load_manifest
 from outcome_bottleneck import wrench
 
 

@@ -22,7 +22,7 @@ import pytest
 import torch
 
 import outcome_bottleneck as ob
-from obsim.dataset import load_fold
+from obdata.dataset import load_fold
 from obsim.synthetic import DEFAULT_FOLDS, STATE_DIM, generate_synthetic, outcome_parameters
 from obtrain.calibrate import calibrate_bundle
 from obtrain.cli import main as cli_main

@@ -1,6 +1,6 @@
 """Plots of a closed-loop run (``make demo``): ``python -m obsim.demo_plots RESULT.json OUT_DIR``.
 
-Reads the JSON that ``obsim closed-loop --out`` writes and draws, with
+Reads the JSON that ``obtrain closed-loop --out`` writes and draws, with
 matplotlib's Agg backend:
 
 - ``s_hist.png``: the final decision's s (the chosen or best candidate's
@@ -14,9 +14,16 @@ matplotlib's Agg backend:
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
+
+from obdata.jsonfloat import decode
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
 
 
 def plot(result: dict[str, Any], out: Path) -> list[Path]:
@@ -27,12 +34,14 @@ def plot(result: dict[str, Any], out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    scenes = result["scenes"]
+    scenes = decode(result)["scenes"]  # "nan" (no decision value) back to a float
     paths = []
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
     for verdict, colour in (("act", "tab:green"), ("abstain", "tab:grey")):
-        vals = [s["s"] for s in scenes if s["verdict"] == verdict and s["s"] is not None]
+        vals = [
+            s["s"] for s in scenes if s["verdict"] == verdict and s["s"] is not None and math.isfinite(s["s"])
+        ]
         ax.hist(vals, bins=20, range=(0.0, 1.0), alpha=0.6, color=colour, label=f"{verdict} ({len(vals)})")
     ax.set_xlabel("s of the final decision")
     ax.set_ylabel("scenes")

@@ -33,13 +33,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from obdata import dataset as obdata_dataset
+from obdata import jsonfloat
+from obdata.dataset import CORPUS_VERSION, sha256_file, write_npz
 from obsim.config import FOLD_NAMES, GripperGeometry, SimConfig, load_gripper_geometry, resolve_gripper_path
 from obsim.objects import ObjectSpec, load_corpus
 from obsim.physics import Physics, sample_physics
 from obsim.proposal import Admissible, admissible_from_box, sample_nu
 from obsim.rollout import GraspExecutor
 from obsim.scene import SceneModel, camera_intrinsics, camera_poses
-from obsim.shards import CORPUS_VERSION, sha256_file, write_npz
 
 SCHEMA_VERSION = 1
 """Version of the shard file layout and manifest structure (docs/dataset.md)."""
@@ -336,7 +338,7 @@ def _check_out_dir(out: Path, corpus: str, cfg: SimConfig) -> None:
             )
     else:
         tmp = run.with_name("generate.json.tmp")
-        tmp.write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+        tmp.write_text(jsonfloat.dumps(info, indent=1, sort_keys=True) + "\n")
         os.replace(tmp, run)
     for stale in out.glob("*/shard-*.npz.tmp-*"):
         stale.unlink()
@@ -384,11 +386,7 @@ def write_manifest(out: Path, corpus: str, cfg: SimConfig, specs: list[ObjectSpe
         "candidates": cfg.proposal.candidates,
         "folds": folds,
     }
-    path = out / "manifest.json"
-    tmp = path.with_name("manifest.json.tmp")
-    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-    return path
+    return obdata_dataset.write_manifest(out, manifest)
 
 
 def _scene_args(tasks: list[ShardTask]) -> Iterator[tuple[int, int, int]]:

@@ -22,15 +22,15 @@ scenes of the first fold.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from obdata import jsonfloat
+from obdata.dataset import load_fold, load_manifest
 from obsim.config import FOLD_NAMES
-from obsim.dataset import load_fold, load_manifest
 
 PAPER_TWO_TIER = {
     "analytic_success_rate": 0.68,
@@ -219,6 +219,6 @@ def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
         "two_tier_paper": PAPER_TWO_TIER,
         "contact_sheet": str(sheet.relative_to(d)),
     }
-    (d / "report" / "report.json").write_text(json.dumps(result, indent=1) + "\n")
+    (d / "report" / "report.json").write_text(jsonfloat.dumps(result, indent=1) + "\n")
     print(f"\ncontact sheet: {sheet}", file=stream)
     return result

@@ -1,7 +1,7 @@
 """``obsim compare-sensing ON OFF``: the closed loop with sensing on against sensing off on the
 same scenes (docs/sensing.md, "Sensing on and off in the closed loop").
 
-Both inputs are ``obsim closed-loop --out`` results of the same scenes (same ``--seed``,
+Both inputs are ``obtrain closed-loop --out`` results of the same scenes (same ``--seed``,
 ``--scenes`` and sim config), one against a node with ``sense_budget >= 1`` and one against the
 same node config with ``sense_budget = 0``. Scene i is then the same MuJoCo scene in both (its
 stream ``SeedSequence([seed, 4, i])``), so the comparison is paired:
@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from obdata.jsonfloat import decode
+
 
 class CompareError(ValueError):
     """Two closed-loop results that cannot be compared (not the same scenes, a malformed file)."""
@@ -34,7 +36,7 @@ class CompareError(ValueError):
 
 def _load(path: Path) -> dict[str, Any]:
     try:
-        res = json.loads(Path(path).read_text())
+        res = decode(json.loads(Path(path).read_text()))
     except (OSError, json.JSONDecodeError) as e:
         raise CompareError(f"{path}: not a closed-loop result ({e})") from None
     if not isinstance(res, dict) or not isinstance(res.get("scenes"), list) or not res["scenes"]:

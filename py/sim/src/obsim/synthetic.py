@@ -66,9 +66,7 @@ order per point: x, then the V views' noise (view 0 first), in one
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -349,7 +347,7 @@ def generate_synthetic(
 ) -> Path:
     """Writes the oracle's folds as npz shards plus ``manifest.json`` (same layout as ``obsim generate``);
     ``views`` >= 2 writes the ring variant (module docstring)."""
-    from obsim.shards import sha256_file, write_npz
+    from obdata.dataset import sha256_file, write_manifest, write_npz
 
     folds = dict(DEFAULT_FOLDS if folds is None else folds)
     for name in folds:
@@ -394,9 +392,4 @@ def generate_synthetic(
                 {"file": f"{name}/{path.name}", "scenes": stop - start, "sha256": sha256_file(path)}
             )
         manifest["folds"][name] = {"scenes": n, "shards": shards}
-    path = d / "manifest.json"
-    d.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name("manifest.json.tmp")
-    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_manifest(d, manifest)

@@ -40,6 +40,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 import outcome_bottleneck as ob
+from obdata import jsonfloat
 from obtrain.config import ConfigError, config_hash, read_toml, table_to_dataclass
 from obtrain.data import load_dataset
 from obtrain.encoder import load_encoder
@@ -156,7 +157,7 @@ def export_acquisition(
     tensors = {n: p.detach().to(torch.float32).cpu().contiguous() for n, p in net.named_parameters()}
     save_file(tensors, str(bundle / ACQ_TENSORS))
     spec = acquisition_spec(net, chash, first_view)
-    (bundle / ACQ_SPEC).write_text(json.dumps(spec, indent=2) + "\n")
+    (bundle / ACQ_SPEC).write_text(jsonfloat.dumps(spec, indent=2) + "\n")
     old = bundle / MANIFEST
     dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
     return write_manifest(bundle, dataset_hash)

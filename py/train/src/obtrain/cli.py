@@ -8,8 +8,10 @@ import os
 import sys
 from pathlib import Path
 
+from obdata import jsonfloat
 from obtrain.config import HeadConfig, config_hash
 from obtrain.export import export_head, fresh_head, load_checkpoint
+from obtrain.infer import PATHS
 
 
 def _widths(text: str) -> tuple[int, ...]:
@@ -91,7 +93,7 @@ def _score(args: argparse.Namespace) -> int:
     from obtrain.score import score_command
 
     result = score_command(args.bundle, args.data, args.fold, args.k, args.seed, args.out, args.scores_out)
-    print(json.dumps(result, default=float))
+    print(jsonfloat.dumps(result))
     return 0
 
 
@@ -102,9 +104,9 @@ def _baseline(args: argparse.Namespace) -> int:
     ds = load_dataset(args.data, ("train", args.fold))
     fold = ds.folds[args.fold]
     s = baseline_scores(args.kind, ds.folds["train"], fold, args.seed)
-    from obtrain.score import json_clean
+    from obdata.jsonfloat import dumps
 
-    print(json.dumps(json_clean({"baseline": args.kind, "fold": args.fold, **fold_metrics(s, fold)})))
+    print(dumps({"baseline": args.kind, "fold": args.fold, **fold_metrics(s, fold)}))
     return 0
 
 
@@ -137,7 +139,7 @@ def _sense_threshold(args: argparse.Namespace) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(node_config_with_tau_u(args.node_config, result["tau_u"]))
         result["node_config"] = str(args.out)
-    print(json.dumps(result))
+    print(jsonfloat.dumps(result))
     return 0
 
 
@@ -197,6 +199,34 @@ def _results_doc(args: argparse.Namespace) -> int:
     meta = json.loads((args.study / "study.json").read_text())
     write_results_doc(args.study, args.out, meta)
     print(f"results doc -> {args.out}")
+    return 0
+
+
+def _closed_loop(args: argparse.Namespace) -> int:
+    from obsim.config import load_config
+    from obtrain.closed_loop import run_closed_loop, summary_text
+
+    res = run_closed_loop(
+        Path(args.bundle),
+        load_config(args.config),
+        args.scenes,
+        corpus=args.corpus,
+        seed=args.seed,
+        prefix=args.prefix,
+        views=args.views,
+        node_candidates=args.node_candidates,
+        spawn_node=Path(args.spawn_node) if args.spawn_node else None,
+        node_config=Path(args.node_config),
+        node_log=Path(args.node_log) if args.node_log else None,
+        out=Path(args.out) if args.out else None,
+        timeout_s=args.timeout,
+        threads=args.threads,
+        progress=not args.quiet,
+        probe_feedback=args.probe_feedback,
+        encoder_path=args.encoder_path,
+    )
+    print(summary_text(res["summary"]))
+    print(jsonfloat.dumps(res["summary"]))
     return 0
 
 
@@ -317,6 +347,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fold", default="test")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_baseline)
+
+    c = sub.add_parser(
+        "closed-loop", help="the sensor node: fresh MuJoCo scenes against a decision node over iceoryx2"
+    )
+    c.add_argument("--bundle", required=True, help="bundle folder with encoder, head and calibration")
+    c.add_argument("--scenes", type=int, required=True)
+    c.add_argument(
+        "--prefix", default=None, help="service prefix (default: 'default', or unique with --spawn-node)"
+    )
+    c.add_argument("--seed", type=int, default=0, help="scene i: SeedSequence([seed, 4, i])")
+    c.add_argument("--corpus", default="procedural", help="'procedural' (default) or 'libero:DIR'")
+    c.add_argument(
+        "--config", default="configs/sim/tiny.toml", help="sim config (camera, scene prior, rollout)"
+    )
+    c.add_argument("--views", type=int, default=1, help="ring cameras in the first view set (default 1)")
+    c.add_argument("--node-candidates", action="store_true", help="send n_cand = 0: the node samples rho")
+    c.add_argument(
+        "--spawn-node", default=None, help="decision-node binary to start (and SIGTERM at the end)"
+    )
+    c.add_argument("--node-config", default="configs/node.toml", help="node config for --spawn-node")
+    c.add_argument("--node-log", default=None, help="MCAP log of the spawned node")
+    c.add_argument("--out", default=None, help="write the summary and per-scene records as JSON")
+    c.add_argument("--timeout", type=float, default=30.0, help="bounded waits, seconds (default 30)")
+    c.add_argument(
+        "--threads",
+        "--torch-threads",
+        dest="threads",
+        type=int,
+        default=1,
+        help="torch threads of the encoder (default 1)",
+    )
+    c.add_argument(
+        "--encoder-path",
+        default="auto",
+        choices=("auto", *PATHS),
+        help="the encoder's inference path (obtrain.infer; default auto: the fastest measured at start, "
+        "bf16 only on a CPU with native bf16)",
+    )
+    c.add_argument("--quiet", action="store_true", help="no per-scene lines on stderr")
+    c.add_argument(
+        "--probe-feedback",
+        action="store_true",
+        help="send feedback with the PROBE flag (the node assimilates it, Eq. tta; docs/sensing.md)",
+    )
+    c.set_defaults(func=_closed_loop)
     return parser
 
 
@@ -327,17 +402,25 @@ def main(argv: list[str] | None = None) -> int:
     from obtrain.experiments import UnknownExperimentError
     from obtrain.experiments.common import ExperimentInputError
 
-    args = build_parser().parse_args(argv)
-    try:
-        code: int = args.func(args)
-    except (
+    errors: tuple[type[Exception], ...] = (
         ConfigError,
         DatasetError,
         InitWeightsError,
         EncoderLoadError,
         UnknownExperimentError,
         ExperimentInputError,
-    ) as exc:
+    )
+    args = build_parser().parse_args(argv)
+    if args.command == "closed-loop":  # the one command above the simulator (obtrain.closed_loop)
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        from obsim.config import ConfigError as SimConfigError
+        from obsim.objects import AssetError, CorpusError
+        from obtrain.closed_loop import ClosedLoopError
+
+        errors = (*errors, SimConfigError, CorpusError, AssetError, ClosedLoopError, ValueError)
+    try:
+        code: int = args.func(args)
+    except errors as exc:
         print(f"obtrain {args.command}: {exc}", file=sys.stderr)
         return 2
     return code

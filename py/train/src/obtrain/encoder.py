@@ -48,6 +48,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from obdata import jsonfloat
 from obtrain.config import ModelConfig
 
 ENCODER_SCHEMA_VERSION = 1
@@ -314,7 +315,7 @@ def view_set_mask(view_ids: list[list[int]]) -> torch.Tensor:
 
     A view set is a set: a camera listed twice is fused once, so adding a view
     already seen leaves the latent unchanged. The closed loop
-    (``obsim.closed_loop``, the views rendered so far plus the sensed ones) and
+    (``obtrain.closed_loop``, the views rendered so far plus the sensed ones) and
     E6's look-ahead ``o_0 ∪ o_b`` (:func:`obtrain.sensing.encode_lookahead`)
     both pass their stacked views with this mask to :meth:`Encoder.forward`,
     the masked mean that training with ``[train] view_subsets = "random"``
@@ -382,7 +383,7 @@ def export_encoder(
     tensors = {n: t.detach().to(torch.float32).cpu().contiguous() for n, t in enc.state_dict().items()}
     save_file(tensors, str(out_dir / "encoder.safetensors"))
     (out_dir / "encoder.json").write_text(
-        json.dumps(encoder_spec(enc, config_hash, point_estimate, view_subsets), indent=2) + "\n"
+        jsonfloat.dumps(encoder_spec(enc, config_hash, point_estimate, view_subsets), indent=2) + "\n"
     )
 
 

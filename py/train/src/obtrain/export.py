@@ -6,7 +6,6 @@ tensor names, shapes or dtypes do not match what is written here.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -15,11 +14,10 @@ import numpy as np
 import torch
 from safetensors.torch import save_file
 
+from obdata import jsonfloat
+from obdata.bundle import BUNDLE_CORE, MANIFEST, bundle_hash, write_manifest
 from obtrain.config import HEAD_SCHEMA_VERSION, OUTPUT_NAMES, HeadConfig
 from obtrain.head import OutcomeHead
-from obtrain.provenance import git_commit
-
-MANIFEST = "manifest.json"
 
 
 def _exact_floats(t: torch.Tensor) -> list[float]:
@@ -51,18 +49,6 @@ def head_tensors(model: OutcomeHead) -> dict[str, torch.Tensor]:
     return {name: p.detach().to(torch.float32).cpu().contiguous() for name, p in model.named_parameters()}
 
 
-def sha256_file(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def write_manifest(out_dir: Path, dataset_manifest_hash: str | None = None) -> dict[str, Any]:
-    """Hashes every file of the bundle folder (except the manifest) into ``manifest.json``."""
-    files = {p.name: sha256_file(p) for p in sorted(out_dir.iterdir()) if p.is_file() and p.name != MANIFEST}
-    manifest = {"files": files, "dataset_manifest_hash": dataset_manifest_hash, "git_commit": git_commit()}
-    (out_dir / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    return manifest
-
-
 def export_head(
     model: OutcomeHead, out_dir: Path, config_hash: str, dataset_manifest_hash: str | None = None
 ) -> Path:
@@ -76,7 +62,7 @@ def export_head(
 def write_head_files(model: OutcomeHead, out_dir: Path, config_hash: str) -> None:
     """``head.safetensors`` + ``head.json`` of ``model`` into an existing bundle folder."""
     save_file(head_tensors(model), str(out_dir / "head.safetensors"))
-    (out_dir / "head.json").write_text(json.dumps(head_spec(model, config_hash), indent=2) + "\n")
+    (out_dir / "head.json").write_text(jsonfloat.dumps(head_spec(model, config_hash), indent=2) + "\n")
 
 
 def load_head_bundle(bundle: Path) -> OutcomeHead:
@@ -116,26 +102,30 @@ def fresh_head(config: HeadConfig, seed: int, randomise_normalisation: bool = Tr
 
 
 def load_checkpoint(path: Path) -> tuple[OutcomeHead, str]:
-    """Loads a training checkpoint (``{"head_config", "head_state", "config_hash"}``)."""
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    for key in ("head_config", "head_state"):
-        if key not in ckpt:
-            raise ValueError(f"{path}: checkpoint lacks {key!r}")
+    """The head of a checkpoint (a run's ``checkpoint.pt`` or a head-only one:
+    ``{"head_config", "head_state", "config_hash"}``), read by :func:`obtrain.fit.read_checkpoint`."""
+    from obtrain.fit import read_checkpoint
+
+    ckpt = read_checkpoint(path, ("head_config", "head_state"))
     model = OutcomeHead(HeadConfig.from_dict(ckpt["head_config"]))
     model.load_state_dict(ckpt["head_state"])
     return model, str(ckpt.get("config_hash", ""))
 
 
-BUNDLE_CORE = ("head.safetensors", "head.json", "encoder.safetensors", "encoder.json")
-
-
-def bundle_hash(out_dir: Path) -> str:
-    """sha256 over the sorted ``name:sha256`` lines of the head and encoder files.
-
-    ``calibration.json`` records it, so a calibration is tied to the model it was computed with.
-    """
-    lines = [f"{name}:{sha256_file(out_dir / name)}" for name in BUNDLE_CORE if (out_dir / name).is_file()]
-    return hashlib.sha256("\n".join(lines).encode()).hexdigest()
+__all__ = [
+    "BUNDLE_CORE",
+    "MANIFEST",
+    "bundle_hash",
+    "export_bundle",
+    "export_head",
+    "fresh_head",
+    "head_spec",
+    "head_tensors",
+    "load_checkpoint",
+    "load_head_bundle",
+    "write_head_files",
+    "write_manifest",
+]
 
 
 def export_bundle(run: Path, out_dir: Path) -> Path:

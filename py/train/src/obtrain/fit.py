@@ -33,7 +33,6 @@ the view subsets are the same whatever the options and the thread count.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
@@ -51,6 +50,9 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from obdata.jsonfloat import dumps
+from obdata.provenance import git_commit
+from obdata.runs import CHECKPOINT, CHECKPOINT_KEYS, RUN_CONFIG, append_metrics, checkpoint_path
 from obtrain.config import FitConfig, HeadConfig
 from obtrain.data import Dataset, Fold, load_dataset
 from obtrain.encoder import Encoder, build_encoder
@@ -66,11 +68,6 @@ from obtrain.loss import (
     scene_weights,
 )
 from obtrain.metrics import action_response, pooled_auc, within_scene_auc
-from obtrain.provenance import git_commit
-
-CHECKPOINT = "checkpoint.pt"
-METRICS = "metrics.jsonl"
-RUN_CONFIG = "config.json"
 
 
 class TrainingDiverged(RuntimeError):
@@ -424,10 +421,6 @@ def _json_default(o: object) -> object:
     return str(o)
 
 
-def _finite_json(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
-
-
 @dataclass
 class FitResult:
     run: Path
@@ -576,7 +569,7 @@ def fit(
     }
     if rank == 0:
         name = RUN_CONFIG if not resume else f"config.resume-{start_epoch}.json"
-        (out / name).write_text(json.dumps(run_info, indent=2, default=_json_default) + "\n")
+        (out / name).write_text(dumps(run_info, indent=2, default=_json_default) + "\n")
 
     net: nn.Module = model
     if world > 1:
@@ -713,10 +706,8 @@ def fit(
                     "autocast": speed.autocast,
                 }
                 record.update(validation_metrics(model, val, config, device, speed))
-                record = _finite_json(record)
                 history.append(record)
-                with (out / METRICS).open("a") as f:
-                    f.write(json.dumps(record, default=_json_default) + "\n")
+                append_metrics(out, record)
                 _atomic_save(
                     {
                         "epoch": epoch,
@@ -740,14 +731,27 @@ def fit(
     return FitResult(run=out, history=history, model=model)
 
 
+def read_checkpoint(run: Path, required: tuple[str, ...] = CHECKPOINT_KEYS) -> dict[str, Any]:
+    """The checkpoint dict of a run folder (or a checkpoint file), the ``required`` keys checked
+    (:data:`obdata.runs.CHECKPOINT_KEYS`); the one reader of what :func:`fit` writes."""
+    path = checkpoint_path(Path(run))
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{path}: not a checkpoint (a dict of {', '.join(required)})")
+    for key in required:
+        if key not in ckpt:
+            raise ValueError(f"{path}: checkpoint lacks {key!r}")
+    return ckpt
+
+
 def load_run(run: Path) -> tuple[OutcomeModel, FitConfig, dict[str, Any]]:
     """Model, config and checkpoint dict of a run folder (or a checkpoint file)."""
     from obtrain.config import fit_config_from_dict
 
-    path = run / CHECKPOINT if run.is_dir() else run
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no checkpoint")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    path = checkpoint_path(run)
+    ckpt = read_checkpoint(path, ("fit_config", "head_config", "view_shape", "encoder_state", "head_state"))
     config = fit_config_from_dict(ckpt["fit_config"], str(path))
     head_cfg = HeadConfig.from_dict(ckpt["head_config"])
     encoder = build_encoder(config.model, tuple(ckpt["view_shape"]))

@@ -2,7 +2,7 @@
 inference path and the cycle").
 
 Training and the experiments use :class:`obtrain.encoder.Encoder` as it is. The sensor node
-(``obsim closed-loop``, ``bench/cycle.py``) encodes one view set at a time, where layout and
+(``obtrain closed-loop``, ``bench/cycle.py``) encodes one view set at a time, where layout and
 precision decide the latency; it runs the encoder through one of these **paths**:
 
 ==================== ================================================= ==================

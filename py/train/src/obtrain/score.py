@@ -8,7 +8,6 @@ a score is reproducible per scene whatever the batching.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,8 @@ import torch
 
 import outcome_bottleneck as ob
 import outcome_bottleneck.conformal
+from obdata import jsonfloat
+from obdata.jsonfloat import clean
 from obtrain.data import Fold, load_dataset
 from obtrain.encoder import POINT_LOGVAR, Encoder, load_encoder
 from obtrain.metrics import action_response, pooled_auc, within_scene_auc
@@ -131,18 +132,6 @@ def coverage_metrics(
     }
 
 
-def json_clean(obj: Any) -> Any:
-    """NaN/inf to None (strict JSON), recursively."""
-    if isinstance(obj, dict):
-        return {k: json_clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_clean(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if np.isfinite(f) else None
-    return obj
-
-
 def score_command(
     bundle: Path, data: Path, fold_name: str, k: int, seed: int, out: Path | None, scores_out: Path | None
 ) -> dict[str, Any]:
@@ -157,9 +146,9 @@ def score_command(
         result["conformal"] = coverage_metrics(cal, scored["s"], fold, seed + 1)
     if scores_out is not None:
         np.savez(scores_out, s=scored["s"], v=scored["v"], mu=scored["mu"], logvar=scored["logvar"])
-    cleaned: dict[str, Any] = json_clean(result)
+    cleaned: dict[str, Any] = clean(result)
     if out is not None:
-        out.write_text(json.dumps(cleaned, indent=2, default=float) + "\n")
+        out.write_text(jsonfloat.dumps(cleaned, indent=2) + "\n")
     return cleaned
 
 

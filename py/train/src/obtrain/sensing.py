@@ -32,6 +32,7 @@ import numpy.typing as npt
 import torch
 
 import outcome_bottleneck as ob
+from obdata import jsonfloat
 from obtrain.data import Fold
 from obtrain.encoder import POINT_LOGVAR, Encoder, view_set_mask
 
@@ -199,7 +200,7 @@ def sense_threshold(
 ) -> dict[str, Any]:
     """A node ``tau_u`` that the deployed ambiguity reaches: the ``quantile`` of U over the fold's
     scenes, each encoded from its first ``views`` ring views (the closed loop's first view set,
-    ``obsim closed-loop --views``), with the node's ``k`` and ``seed`` (stream = scene index).
+    ``obtrain closed-loop --views``), with the node's ``k`` and ``seed`` (stream = scene index).
     With sense_budget 1, about ``1 - quantile`` of the scenes then sense once."""
     from obtrain.data import load_dataset
     from obtrain.encoder import load_encoder
@@ -327,7 +328,7 @@ def write_sensing_record(bundle: Path, result: dict[str, Any]) -> dict[str, Any]
         "u_quantiles": {str(q): float(u) for q, u in dict(result.get("u_quantiles", {})).items()},
         "bundle_hash": bundle_hash(bundle),
     }
-    (bundle / SENSING_JSON).write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    (bundle / SENSING_JSON).write_text(jsonfloat.dumps(record, indent=2, sort_keys=True) + "\n")
     old = bundle / MANIFEST
     dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
     write_manifest(bundle, dataset_hash)

@@ -24,7 +24,6 @@ scenes given the calibration).
 
 from __future__ import annotations
 
-import json
 import math
 import zlib
 from collections.abc import Callable
@@ -37,6 +36,8 @@ import numpy.typing as npt
 
 import outcome_bottleneck.conformal as ob_conf
 import outcome_bottleneck.wrench
+from obdata import jsonfloat, runs
+from obdata.jsonfloat import clean
 from obtrain.data import Dataset, Fold, load_dataset
 from obtrain.metrics import action_response, best_accuracy, per_scene_auc, pooled_auc
 
@@ -146,7 +147,7 @@ def resolve_bundle(run: Path, cache: Path) -> Path:
     checkpoint exported (:func:`obtrain.export.export_bundle`) under ``cache``."""
     if (run / "head.safetensors").is_file():
         return run
-    ckpt = run / "checkpoint.pt"
+    ckpt = run / runs.CHECKPOINT
     if not ckpt.is_file():
         raise ExperimentInputError(f"{run}: neither a bundle (head.safetensors) nor a run (checkpoint.pt)")
     from obtrain.export import export_bundle
@@ -178,7 +179,7 @@ def variant_run(cfg: EvalConfig, name: str) -> Path:
             f"DIR/{name}/checkpoint.pt; `obtrain study` trains them)"
         )
     path = cfg.runs_dir / name
-    if not (path / "checkpoint.pt").is_file() and not (path / "head.safetensors").is_file():
+    if not runs.is_run(path) and not (path / "head.safetensors").is_file():
         raise ExperimentInputError(f"variant run {name!r}: {path} holds no checkpoint.pt or bundle")
     return path
 
@@ -389,24 +390,6 @@ def selective_estimate(
 # ---------------------------------------------------------------------------
 
 
-def json_clean(obj: Any) -> Any:
-    from obtrain.score import json_clean as clean
-
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, np.ndarray):
-        return clean(obj.tolist())
-    if isinstance(obj, dict):
-        return {str(k): json_clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_clean(v) for v in obj]
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return clean(obj)
-
-
 def corpus_info(data: Path) -> dict[str, Any]:
     ds = dataset(data)
     folds = {name: f.n_scenes for name, f in ds.folds.items()}
@@ -432,8 +415,8 @@ def write_results(out: Path, experiment: str, result: dict[str, Any]) -> dict[st
     relative to it (:func:`portable_paths`) and writes ``out/<experiment>.json``."""
     out.mkdir(parents=True, exist_ok=True)
     full = {"schema_version": SCHEMA_VERSION, "experiment": experiment, **result}
-    full = dict(portable_paths(json_clean(full), Path.cwd()))
-    (out / f"{experiment}.json").write_text(json.dumps(full, indent=2, allow_nan=False) + "\n")
+    full = dict(portable_paths(clean(full), Path.cwd()))
+    (out / f"{experiment}.json").write_text(jsonfloat.dumps(full, indent=2) + "\n")
     return full
 
 
@@ -458,11 +441,8 @@ def pyplot() -> Any:
 
 def last_epoch(run: Path) -> dict[str, Any]:
     """The last line of a run's ``metrics.jsonl`` (validation distortions and rate)."""
-    path = run / "metrics.jsonl"
-    if not path.is_file():
-        return {}
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
-    return dict(json.loads(lines[-1])) if lines else {}
+    epochs = runs.read_metrics(run)
+    return epochs[-1] if epochs else {}
 
 
 def success_log_loss(s: F64, fold: Fold) -> float:

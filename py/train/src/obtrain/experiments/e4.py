@@ -51,8 +51,8 @@ PROBE_SEED = 1
 def _synthetic(cfg: EvalConfig) -> dict[str, Any] | None:
     if cfg.synthetic_data is None:
         return None
+    from obdata.dataset import load_fold
     from obsim import synthetic
-    from obsim.dataset import load_fold
 
     n = int(cfg.extra.get("ident_states", 50))
     fold = load_fold(cfg.synthetic_data, "test", keys=("state", "kernel"))

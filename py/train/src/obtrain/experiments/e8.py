@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from obdata import runs
 from obtrain.experiments.common import EvalConfig, corpus_info, model_summary, variant_run, write_results
 
 EXPERIMENT = "E8"
@@ -21,9 +22,7 @@ VARIANTS = ("uniform-budget", "constant-z", "k1", "d16", "d32")
 def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[str, Any]:
     cfg = EvalConfig.from_dict(cfg_dict)
     rows = [{"variant": "full", **model_summary(run_dir, data, out, cfg, f"{EXPERIMENT}/full")}]
-    trained = [
-        n for n in VARIANTS if cfg.runs_dir is not None and (cfg.runs_dir / n / "checkpoint.pt").is_file()
-    ]
+    trained = [n for n in VARIANTS if cfg.runs_dir is not None and runs.is_run(cfg.runs_dir / n)]
     if not trained:
         variant_run(cfg, VARIANTS[0])  # the error names what is missing
     for name in trained:

@@ -35,7 +35,6 @@ Intervals: scene-clustered (episode) bootstrap of :mod:`obtrain.experiments.comm
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -45,6 +44,7 @@ import numpy.typing as npt
 
 import outcome_bottleneck as ob
 import outcome_bottleneck.conformal
+from obdata import jsonfloat
 from obtrain.calibrate import calibration_from_scores
 from obtrain.encoder import load_encoder
 from obtrain.experiments.common import EvalConfig, ExperimentInputError, corpus_info, dataset, estimate
@@ -231,12 +231,13 @@ def probe_update(bundle: Path, data: Path, out: Path, cfg: EvalConfig) -> dict[s
 def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[str, Any]:
     """The probe update alone (``run_dir``: a synthetic-oracle run or bundle, ``data``: its corpus);
     writes ``out/E6-probe.json``."""
-    from obtrain.experiments.common import json_clean, portable_paths, resolve_bundle
+    from obdata.jsonfloat import clean
+    from obtrain.experiments.common import portable_paths, resolve_bundle
 
     cfg = EvalConfig.from_dict(cfg_dict)
     res = portable_paths(
-        json_clean(probe_update(resolve_bundle(run_dir, out / "_cache"), data, out, cfg)), Path.cwd()
+        clean(probe_update(resolve_bundle(run_dir, out / "_cache"), data, out, cfg)), Path.cwd()
     )
     out.mkdir(parents=True, exist_ok=True)
-    (out / "E6-probe.json").write_text(json.dumps(res, indent=2, allow_nan=False) + "\n")
+    (out / "E6-probe.json").write_text(jsonfloat.dumps(res, indent=2) + "\n")
     return dict(res)

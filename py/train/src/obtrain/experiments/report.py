@@ -13,6 +13,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from obdata.jsonfloat import decode
+
 PAPER: dict[str, Any] = {
     "proxy": {
         "majority": {"pooled": 0.500, "within": 0.500, "acc": 0.597},
@@ -104,7 +106,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def _load(res: Path, exp: str) -> dict[str, Any] | None:
     path = res / f"{exp}.json"
-    return json.loads(path.read_text()) if path.is_file() else None
+    return decode(json.loads(path.read_text())) if path.is_file() else None
 
 
 def _e1(d: dict[str, Any]) -> list[str]:

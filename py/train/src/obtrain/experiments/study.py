@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from obdata import jsonfloat, runs
 from obtrain.experiments.common import ExperimentInputError
 
 REPO_VARIANTS = Path("configs/train/variants")
@@ -150,7 +151,7 @@ def _toml_value(v: object) -> str:
     if isinstance(v, (int, float)):
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)
+        return jsonfloat.dumps(v)
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise ExperimentInputError(f"variant value {v!r}: unsupported type")
@@ -229,7 +230,7 @@ def run_fits(jobs: dict[str, list[str]], parallel: int) -> None:
                 failed.append(f"{name} (exit {proc.returncode}, log {out / 'fit.log'})")
             else:
                 done = {"seconds": time.time() - t0, "argv": jobs[name][1:]}
-                (out / "done.json").write_text(json.dumps(done) + "\n")
+                (out / runs.DONE).write_text(jsonfloat.dumps(done) + "\n")
                 _log(f"fit {name}: {time.time() - t0:.0f} s")
     if failed:
         raise ExperimentInputError("fits failed: " + "; ".join(failed))
@@ -244,8 +245,8 @@ def _fit_argv(data: Path, config: Path, out: Path, overrides: list[str], threads
 
 def _done(run: Path, argv: list[str]) -> bool:
     """A fit finished earlier with the same command line (config, overrides, data)."""
-    path = run / "done.json"
-    if not path.is_file() or not (run / "checkpoint.pt").is_file():
+    path = run / runs.DONE
+    if not path.is_file() or not runs.is_run(run):
         return False
     return bool(json.loads(path.read_text()).get("argv") == argv[1:])
 
@@ -354,7 +355,7 @@ def study(config: Path, out: Path, only: tuple[str, ...] = ()) -> dict[str, Any]
         "corpora": [spec.name for spec in cfg.corpora],
         "experiments": experiments,
     }
-    (out / "study.json").write_text(json.dumps(meta, indent=2) + "\n")
+    (out / "study.json").write_text(jsonfloat.dumps(meta, indent=2) + "\n")
     from obtrain.experiments.report import write_results_doc
 
     doc = Path(str(cfg.results_doc).replace("{out}", str(out)))

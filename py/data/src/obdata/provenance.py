@@ -1,6 +1,6 @@
 """Where a run or a bundle came from: the git commit of the working tree (None outside a checkout).
-Imported by :mod:`obtrain.fit` (the run folder's ``config.json``) and :mod:`obtrain.export` (the
-bundle's ``manifest.json``), so neither imports the other for it."""
+Written into the run folder's ``config.json`` (:mod:`obtrain.fit`) and the bundle's ``manifest.json``
+(:mod:`obdata.bundle`)."""
 
 from __future__ import annotations
 

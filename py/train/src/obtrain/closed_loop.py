@@ -1,4 +1,4 @@
-"""``obsim closed-loop``: the sensor node of Algorithm 2 against a running decision node.
+"""``obtrain closed-loop``: the sensor node of Algorithm 2 against a running decision node.
 
 For each of N fresh MuJoCo scenes (the scene prior, drop and settle, camera
 ring and proposal of ``obsim generate``; scene ``i`` is seeded by numpy
@@ -53,6 +53,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from obdata import jsonfloat
+from obdata.jsonfloat import clean
 from obsim.config import SimConfig
 from obsim.msg import (
     MAX_CAND,
@@ -207,7 +209,7 @@ class ClosedLoop:
     ) -> None:
         """``encoder_path``: ``eager`` (the module as loaded), another path of
         ``obtrain.infer.PATHS``, or ``auto`` (measured at start for the first view set and the set
-        after one sensed view, at the current torch thread count; ``obsim closed-loop``'s
+        after one sensed view, at the current torch thread count; ``obtrain closed-loop``'s
         default)."""
         import torch
 
@@ -539,7 +541,7 @@ def _fmt(x: Any) -> str:
 
 
 def summary_text(s: dict[str, Any]) -> str:
-    """The human-readable summary printed by ``obsim closed-loop``."""
+    """The human-readable summary printed by ``obtrain closed-loop``."""
     lines = [
         f"closed loop: {s['scenes']} scenes, {s['latents']} latents, {s['sense_count']} sense verdicts "
         f"({s['scenes_sensed']} scenes sensed)",
@@ -577,16 +579,6 @@ def stage_table(s: dict[str, Any]) -> list[str]:
             f"{s['stage_n'].get(stem, 0):>6}"
         )
     return lines
-
-
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_json_safe(v) for v in x]
-    return x
 
 
 def run_closed_loop(
@@ -660,7 +652,7 @@ def run_closed_loop(
         )
         protocol = loop.protocol
         encoder_inference = loop.sensor.choice.record()
-        print(json.dumps({"encoder_inference": encoder_inference}), file=sys.stderr, flush=True)
+        print(jsonfloat.dumps({"encoder_inference": encoder_inference}), file=sys.stderr, flush=True)
         try:
             for i in range(scenes):
                 records.append(loop.scene(i))
@@ -708,10 +700,10 @@ def run_closed_loop(
     if node is not None:
         delivery["node_undelivered"] = node_undelivered(node_stderr)
     result["summary"]["delivery"] = delivery
-    safe: dict[str, Any] = _json_safe(result)
+    safe: dict[str, Any] = clean(result)  # non-finite values spelled (obdata.jsonfloat)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(safe, indent=1) + "\n")
+        out.write_text(jsonfloat.dumps(safe, indent=1) + "\n")
     return safe
 
 
