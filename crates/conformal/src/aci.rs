@@ -37,13 +37,15 @@ pub struct AciConfig {
 
 /// One step of the recursion, everything a log needs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub struct AciStep {
     /// Step index `t`, starting at 1.
     pub t: u64,
     /// The level used at this step.
     pub alpha_t: f64,
-    /// The threshold used at this step (`"inf"` / `"-inf"` in JSON when infinite).
+    /// The threshold used at this step (`"inf"` / `"-inf"` in JSON when infinite; [`crate::jsonfloat`]).
     #[serde(with = "crate::jsonfloat")]
+    #[cfg_attr(feature = "schemars", schemars(schema_with = "crate::jsonfloat::json_schema"))]
     pub q_hat: f64,
     /// How `q_hat` was obtained.
     pub regime: Regime,

@@ -6,7 +6,7 @@ mod calibrator;
 pub mod diagnostics;
 mod error;
 mod file;
-mod jsonfloat;
+pub mod jsonfloat;
 mod rank;
 mod scenes;
 mod split;

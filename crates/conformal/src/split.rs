@@ -30,6 +30,7 @@ pub fn pair_scores(s: &[f64], success: &[u8]) -> Result<Vec<f64>> {
 
 /// How the calibration units were drawn, as written in `calibration.json`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[serde(rename_all = "kebab-case")]
 pub enum Protocol {
     /// One candidate per scene, picked by a seeded randomisation independent of
@@ -142,6 +143,7 @@ impl PredictionSet {
 
 /// How `q_hat` was obtained at a level `alpha_t`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[serde(rename_all = "kebab-case")]
 pub enum Regime {
     /// `0 < alpha_t < 1` and the rank `k <= n`: `q_hat` is the `k`-th smallest score.

@@ -7,13 +7,14 @@
 
 use std::path::{Path, PathBuf};
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::msg::{MAX_CAND, MAX_LATENT_DIM};
 
 /// The whole config.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct NodeConfig {
     /// Runtime settings.
@@ -33,7 +34,7 @@ pub struct NodeConfig {
 
 /// `[probe]`: the settings of `outcome_head::Head::assimilate_probe`; the KL
 /// weight lambda is fixed at 1 (the generalised Bayes update).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ProbeSection {
     /// Assimilate `PROBE` feedback and persist the updated latent per scene;
@@ -45,7 +46,11 @@ pub struct ProbeSection {
     pub samples: usize,
     /// Step size on (mu', logvar') (finite, > 0).
     pub step_size: f32,
-    /// Trust-region radius delta on ||mu' - mu|| (> 0; `inf` disables it).
+    /// Trust-region radius delta on ||mu' - mu|| (> 0; `inf` disables it). In
+    /// JSON (the `/ob/config` record) `inf` is the string `"inf"`
+    /// ([`conformal::jsonfloat`]).
+    #[serde(with = "conformal::jsonfloat::f32")]
+    #[schemars(schema_with = "conformal::jsonfloat::f32::json_schema")]
     pub trust_radius: f32,
 }
 
@@ -70,7 +75,7 @@ impl ProbeSection {
 }
 
 /// `[node]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct NodeSection {
     /// Service prefix: services are `ob/<prefix>/latent|decision|feedback`.
@@ -119,7 +124,7 @@ impl Default for NodeSection {
 }
 
 /// `[decision]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DecisionSection {
     /// Latent samples per decision K.
@@ -195,6 +200,21 @@ impl Serialize for TauU {
     }
 }
 
+impl JsonSchema for TauU {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "TauU".into()
+    }
+    fn inline_schema() -> bool {
+        true
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "description": "a number, or \"bundle\" (unresolved: the bundle's sensing.json)",
+            "oneOf": [{ "type": "number" }, { "const": TAU_U_BUNDLE }],
+        })
+    }
+}
+
 /// The spelling of [`TauU::Bundle`].
 pub const TAU_U_BUNDLE: &str = "bundle";
 
@@ -228,7 +248,7 @@ impl<'de> Deserialize<'de> for TauU {
 }
 
 /// `[aci]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct AciSection {
     /// Update the level from feedback; `false` keeps the calibrated level.
@@ -246,7 +266,7 @@ impl Default for AciSection {
 }
 
 /// `[action_space]`: a candidate outside it is rejected.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActionSpaceSection {
     /// Largest gripper opening w, metres.
@@ -264,7 +284,7 @@ impl Default for ActionSpaceSection {
 }
 
 /// How rho draws the rotation of a candidate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum RhoRotation {
     /// Approach straight down (gripper z = -world z) with a uniform yaw.
@@ -274,7 +294,7 @@ pub enum RhoRotation {
 }
 
 /// `[rho]`: the scene-independent reference measure of node-sampled candidates.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RhoSection {
     /// Lower corner of the uniform translation box, metres.
@@ -506,5 +526,24 @@ mod tests {
         assert!(err.contains("lambda") && err.contains("unknown field"), "{err}");
         let err = NodeConfig::from_toml_str("[probe]\nenabled = 1\n", p).unwrap_err().to_string();
         assert!(err.contains("enabled"), "{err}");
+    }
+
+    /// `probe.trust_radius = inf` is logged as the string `"inf"` (it was
+    /// `null`, which replay could not read back) and reads back from the JSON
+    /// of the `/ob/config` record and from TOML (a number, or the string).
+    #[test]
+    fn an_infinite_trust_radius_round_trips_through_json() {
+        let p = Path::new("x.toml");
+        let cfg = NodeConfig::from_toml_str("[probe]\ntrust_radius = inf\n", p).unwrap();
+        let v = serde_json::to_value(&cfg).unwrap();
+        assert_eq!(v["probe"]["trust_radius"], "inf");
+        let back: NodeConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back, cfg);
+        let finite = serde_json::to_string(&NodeConfig::default().probe).unwrap();
+        assert!(finite.contains(&format!("\"trust_radius\":{}", NodeConfig::default().probe.trust_radius)), "{finite}");
+        let quoted = NodeConfig::from_toml_str("[probe]\ntrust_radius = \"inf\"\n", p).unwrap();
+        assert_eq!(quoted.probe.trust_radius, f32::INFINITY);
+        let err = NodeConfig::from_toml_str("[probe]\ntrust_radius = \"Infinity\"\n", p).unwrap_err().to_string();
+        assert!(err.contains("trust_radius"), "{err}");
     }
 }

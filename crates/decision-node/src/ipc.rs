@@ -159,14 +159,19 @@ pub struct DeliveryCounts {
     pub feedback_received: u64,
 }
 
-/// One `/ob/delivery` record.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// `/ob/delivery`: a published DecisionMsg that one or more subscribers did
+/// not receive because their buffer was full (kind `undelivered`), or the
+/// node's closing delivery counts (kind `totals`). Run-varying: replay skips
+/// this channel.
+#[derive(Debug, Clone, PartialEq, Serialize, schemars::JsonSchema)]
 pub struct DeliveryRecord {
     /// `undelivered` (one published message some subscriber did not get) or
     /// `totals` (the counts when the node stops).
+    #[schemars(extend("enum" = ["undelivered", "totals"]))]
     pub kind: &'static str,
     /// `latent` or `feedback`: what the undelivered message answered.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("enum" = ["latent", "feedback"]))]
     pub answer_to: Option<&'static str>,
     /// Its `seq`.
     #[serde(skip_serializing_if = "Option::is_none")]

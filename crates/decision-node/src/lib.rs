@@ -19,6 +19,7 @@ pub mod record;
 pub mod replay;
 pub mod rng;
 pub mod rule;
+pub mod schema;
 pub mod score;
 pub mod sensing;
 pub mod session;

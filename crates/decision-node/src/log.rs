@@ -1,5 +1,5 @@
 //! The MCAP log (docs/decision-node.md, "The log"): JSON messages, one JSON Schema per channel
-//! (`schemas/`, versioned in this crate), zstd chunks ended and flushed at
+//! (derived from the record types by [`crate::schema`], committed under `schemas/`), zstd chunks ended and flushed at
 //! least every `node.flush_every` (<= 64) messages and when the node is idle.
 //!
 //! A SIGTERM/SIGINT makes the node call [`LogWriter::finish`], which writes
@@ -13,7 +13,7 @@
 //! grew by 22 MB an hour. [`LogWriter`] writes each chunk index to an unlinked
 //! scratch file next to the log instead and copies them into the summary at
 //! [`LogWriter::finish`], so its memory does not depend on how long the node
-//! runs. The file has the layout the `mcap` crate writes: header, the seven
+//! runs. The file has the layout the `mcap` crate writes: header, the eight
 //! schemas and channels, then per chunk the chunk record (zstd) and its
 //! message indexes, data end (with the data-section CRC), and the summary
 //! (schemas, channels, statistics, chunk indexes, summary offsets), footer
@@ -48,16 +48,17 @@ pub const TOPIC_DELIVERY: &str = "/ob/delivery";
 /// Number of log channels.
 pub const N_CHANNELS: usize = 8;
 
-/// (topic, schema name, schema text), in channel-id order.
-pub const CHANNELS: [(&str, &str, &str); N_CHANNELS] = [
-    (TOPIC_CONFIG, "ob.log.Config.v1", include_str!("../schemas/ob.log.Config.v1.json")),
-    (TOPIC_LATENT, "ob.log.Latent.v1", include_str!("../schemas/ob.log.Latent.v1.json")),
-    (TOPIC_DECISION, "ob.log.Decision.v1", include_str!("../schemas/ob.log.Decision.v1.json")),
-    (TOPIC_FEEDBACK, "ob.log.Feedback.v1", include_str!("../schemas/ob.log.Feedback.v1.json")),
-    (TOPIC_ACI, "ob.log.Aci.v1", include_str!("../schemas/ob.log.Aci.v1.json")),
-    (TOPIC_REJECT, "ob.log.Reject.v1", include_str!("../schemas/ob.log.Reject.v1.json")),
-    (TOPIC_PROBE, "ob.log.Probe.v1", include_str!("../schemas/ob.log.Probe.v1.json")),
-    (TOPIC_DELIVERY, "ob.log.Delivery.v1", include_str!("../schemas/ob.log.Delivery.v1.json")),
+/// (topic, schema name), in channel-id order. The schema text of each is
+/// derived from its record type ([`crate::schema::text`]).
+pub const CHANNELS: [(&str, &str); N_CHANNELS] = [
+    (TOPIC_CONFIG, "ob.log.Config.v1"),
+    (TOPIC_LATENT, "ob.log.Latent.v1"),
+    (TOPIC_DECISION, "ob.log.Decision.v1"),
+    (TOPIC_FEEDBACK, "ob.log.Feedback.v1"),
+    (TOPIC_ACI, "ob.log.Aci.v1"),
+    (TOPIC_REJECT, "ob.log.Reject.v1"),
+    (TOPIC_PROBE, "ob.log.Probe.v1"),
+    (TOPIC_DELIVERY, "ob.log.Delivery.v1"),
 ];
 
 /// A log channel.
@@ -144,7 +145,8 @@ fn record(out: &mut Vec<u8>, opcode: u8, body: &[u8]) {
 }
 
 fn schema_record(out: &mut Vec<u8>, i: usize) {
-    let (_, name, schema) = CHANNELS[i];
+    let name = CHANNELS[i].1;
+    let schema = crate::schema::text(Channel::ALL[i]);
     let mut b = Vec::with_capacity(schema.len() + 64);
     b.extend_from_slice(&(FIRST_SCHEMA_ID + i as u16).to_le_bytes());
     put_str(&mut b, name);
@@ -605,7 +607,8 @@ fn prefixed_fields_fit(opcode: u8, body: &[u8]) -> bool {
 /// Streams every message of a log that a streaming reader can reach, in file
 /// order, to `f(index, topic, data)`, without holding the file in memory.
 /// Records go through the `mcap` crate's sans-io reader (chunk CRCs checked
-/// before a chunk's records are used, records and chunks above
+/// before a chunk's records are used, the data-section CRC at its end,
+/// records and chunks above
 /// [`RECORD_LIMIT`] refused); only schema, channel and message records are
 /// parsed, after [`prefixed_fields_fit`], so that no length field of a
 /// corrupted file makes the reader allocate more than the file holds.
@@ -623,8 +626,12 @@ pub fn visit_log(
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let path = path.as_ref();
     let mut file = File::open(path).map_err(|source| Error::Io { file: path.into(), source })?;
-    let options =
-        LinearReaderOptions::default().with_prevalidate_chunk_crcs(true).with_record_length_limit(RECORD_LIMIT);
+    // The data-section CRC (checked at the data end record) covers what the
+    // chunk CRCs do not: the header's schema and channel records.
+    let options = LinearReaderOptions::default()
+        .with_prevalidate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_record_length_limit(RECORD_LIMIT);
     let mut reader = LinearReader::new_with_options(options);
     let mut topics: std::collections::HashMap<u16, String> = std::collections::HashMap::new();
     let mut schemas: std::collections::HashSet<u16> = std::collections::HashSet::new();

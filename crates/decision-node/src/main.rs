@@ -1,4 +1,4 @@
-//! `decision-node`: run, replay, inspect, bench, soak (see the crate README).
+//! `decision-node`: run, replay, inspect, bench, soak, layout, schemas (see the crate README).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -150,6 +150,18 @@ enum Command {
     },
     /// Print the message layout (the content of schemas/messages.layout.json).
     Layout,
+    /// The log channels' JSON Schemas, derived from the record types: print
+    /// them (one JSON object by schema name), `--check DIR` that DIR's
+    /// `ob.log.*.v1.json` files are current (exit 1 naming each drifted file),
+    /// or `--write DIR` them.
+    Schemas {
+        /// Compare the files in this folder with the derived schemas.
+        #[arg(long, value_name = "DIR", conflicts_with = "write")]
+        check: Option<PathBuf>,
+        /// Write the derived schemas into this folder.
+        #[arg(long, value_name = "DIR")]
+        write: Option<PathBuf>,
+    },
 }
 
 fn load_config(path: Option<&PathBuf>) -> Result<NodeConfig> {
@@ -296,6 +308,31 @@ fn real_main() -> Result<ExitCode> {
         }
         Command::Layout => {
             println!("{}", serde_json::to_string_pretty(&decision_node::msg::layout())?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Schemas { check, write } => {
+            use decision_node::log::Channel;
+            use decision_node::schema;
+            if let Some(dir) = write {
+                schema::write_dir(&dir)?;
+                println!("wrote {} schemas to {}", Channel::ALL.len(), dir.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            if let Some(dir) = check {
+                let problems = schema::check_dir(&dir);
+                if problems.is_empty() {
+                    println!("{} schemas in {} are current", Channel::ALL.len(), dir.display());
+                    return Ok(ExitCode::SUCCESS);
+                }
+                for p in &problems {
+                    eprintln!("decision-node: schema drift: {p}");
+                }
+                eprintln!("{}", schema::REWRITE_HINT);
+                return Ok(ExitCode::from(1));
+            }
+            let all: serde_json::Map<String, serde_json::Value> =
+                Channel::ALL.iter().map(|&c| (schema::name(c).to_string(), schema::schema(c))).collect();
+            println!("{}", serde_json::to_string_pretty(&all)?);
             Ok(ExitCode::SUCCESS)
         }
     }
