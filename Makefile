@@ -25,7 +25,7 @@ export PYOPENGL_PLATFORM ?= egl
 export PYTHONHASHSEED := 0
 
 APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
-PY_SOURCES := py/train/src py/sim/src crates/python/python tests bench
+PY_SOURCES := py/data/src py/train/src py/sim/src crates/python/python tests bench
 DEPS_STAMP := $(VENV)/.deps-stamp
 PKGS_STAMP := $(VENV)/.pkgs-stamp
 
@@ -54,8 +54,8 @@ $(DEPS_STAMP): requirements-dev.txt
 
 packages: $(PKGS_STAMP)
 
-$(PKGS_STAMP): $(DEPS_STAMP) py/train/pyproject.toml py/sim/pyproject.toml
-	$(PIP) install -q --no-deps --no-build-isolation -e py/train -e py/sim
+$(PKGS_STAMP): $(DEPS_STAMP) py/data/pyproject.toml py/train/pyproject.toml py/sim/pyproject.toml
+	$(PIP) install -q --no-deps --no-build-isolation -e py/data -e py/train -e py/sim
 	@touch $@
 
 # The bindings are rebuilt every time (cargo makes it incremental).
@@ -102,7 +102,7 @@ demo: setup
 	$(VENV)/bin/obtrain calibrate --bundle $(DEMO)/bundle --data $(DEMO)/corpus --protocol selected-action \
 	  --alpha 0.2 --views policy
 	rm -f $(DEMO)/decisions.mcap
-	$(VENV)/bin/obsim closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
+	$(VENV)/bin/obtrain closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
 	  --scenes $(DEMO_SCENES) --seed 0 --spawn-node target/release/decision-node \
 	  --node-config $(DEMO)/node.toml --node-log $(DEMO)/decisions.mcap --out $(DEMO)/closed_loop.json --quiet \
 	  | tee $(DEMO)/summary.txt
@@ -111,7 +111,7 @@ demo: setup
 	$(PY) -m obsim.demo_plots $(DEMO)/closed_loop.json $(DEMO)
 	sed 's/^sense_budget = .*/sense_budget = 0/' $(DEMO)/node.toml > $(DEMO)/node-nosense.toml
 	rm -f $(DEMO)/nosense.mcap
-	$(VENV)/bin/obsim closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
+	$(VENV)/bin/obtrain closed-loop --bundle $(DEMO)/bundle --config configs/sim/demo.toml \
 	  --scenes $(DEMO_SCENES) --seed 0 --spawn-node target/release/decision-node \
 	  --node-config $(DEMO)/node-nosense.toml --node-log $(DEMO)/nosense.mcap \
 	  --out $(DEMO)/closed_loop_nosense.json --quiet > $(DEMO)/summary-nosense.txt
