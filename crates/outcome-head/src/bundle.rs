@@ -65,6 +65,89 @@ pub struct HeadSpec {
     pub outputs: Vec<String>,
     /// Hash of the training configuration that produced the head.
     pub config_hash: String,
+    /// The gripper descriptor g the head is conditioned on (issue 19; docs/ARCHITECTURE.md, "The
+    /// outcome head"), or `None`: a head of one gripper, the one it was trained on (every
+    /// `head.json` written before the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gripper: Option<GripperSpec>,
+}
+
+/// The `gripper` block of `head.json`: the descriptor's components, the family's ranges (a g
+/// outside them is refused) and the normalisation the action MLP's gripper inputs were trained with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GripperSpec {
+    /// Component names in input order (the wrench crate's `gripper::DESCRIPTOR`).
+    pub names: Vec<String>,
+    /// Smallest value of each component over the family.
+    pub min: Vec<f32>,
+    /// Largest value of each component over the family.
+    pub max: Vec<f32>,
+    /// Mean subtracted from each component before the action MLP.
+    pub mean: Vec<f32>,
+    /// Standard deviation dividing each centred component (positive).
+    pub std: Vec<f32>,
+}
+
+impl GripperSpec {
+    /// Number of components G.
+    pub fn dim(&self) -> usize {
+        self.names.len()
+    }
+
+    fn validate(&self, file: &Path) -> Result<()> {
+        let bad = |field: &str, message: String| Error::InvalidField {
+            file: file.to_path_buf(),
+            field: format!("gripper.{field}"),
+            message,
+        };
+        if self.names.is_empty() || self.names.iter().any(String::is_empty) {
+            return Err(bad("names", format!("must be a non-empty list of names, found {:?}", self.names)));
+        }
+        for (i, n) in self.names.iter().enumerate() {
+            if self.names[..i].contains(n) {
+                return Err(bad("names", format!("{n:?} is listed twice")));
+            }
+        }
+        for (field, v) in [("min", &self.min), ("max", &self.max), ("mean", &self.mean), ("std", &self.std)] {
+            if v.len() != self.dim() {
+                return Err(bad(field, format!("needs {} values (one per name), found {}", self.dim(), v.len())));
+            }
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(bad(field, format!("value {i} ({}) is not finite", self.names[i])));
+            }
+        }
+        if let Some(i) = self.std.iter().position(|&x| x <= 0.0) {
+            return Err(bad("std", format!("value {i} ({}) is not positive", self.names[i])));
+        }
+        if let Some(i) = (0..self.dim()).find(|&i| self.min[i] > self.max[i]) {
+            return Err(bad("min", format!("{} above gripper.max ({} > {})", self.names[i], self.min[i], self.max[i])));
+        }
+        Ok(())
+    }
+
+    /// `g` normalised for the action MLP, after checking its length, finiteness and that every
+    /// component lies in the family's range (the error names the component).
+    pub fn normalise(&self, g: &[f32]) -> Result<Vec<f32>> {
+        if g.len() != self.dim() {
+            return Err(Error::InputShape {
+                name: "gripper",
+                expected: format!("{} values ({})", self.dim(), self.names.join(", ")),
+                found: format!("{} values", g.len()),
+            });
+        }
+        for (i, &x) in g.iter().enumerate() {
+            if !x.is_finite() || x < self.min[i] || x > self.max[i] {
+                return Err(Error::GripperOutOfRange {
+                    field: self.names[i].clone(),
+                    value: x,
+                    min: self.min[i],
+                    max: self.max[i],
+                });
+            }
+        }
+        Ok(g.iter().enumerate().map(|(i, &x)| (x - self.mean[i]) / self.std[i]).collect())
+    }
 }
 
 fn default_action_features() -> String {
@@ -83,6 +166,16 @@ impl HeadSpec {
     /// [`HeadSpec::validate`] refuses).
     pub fn feature_dim(&self) -> usize {
         ActionFeatures::parse(&self.action_features).map_or(self.action_dim, ActionFeatures::dim)
+    }
+
+    /// Gripper descriptor components G the head reads (0 for a head of one gripper).
+    pub fn gripper_dim(&self) -> usize {
+        self.gripper.as_ref().map_or(0, GripperSpec::dim)
+    }
+
+    /// Width of the first action layer's input: the chart's features, then the gripper's.
+    pub fn input_dim(&self) -> usize {
+        self.feature_dim() + self.gripper_dim()
     }
 
     /// Checks every field for values the head cannot use.
@@ -136,13 +229,16 @@ impl HeadSpec {
         if self.outputs.iter().map(String::as_str).ne(OUTPUT_NAMES) {
             return Err(bad("outputs", format!("must be {OUTPUT_NAMES:?}, found {:?}", self.outputs)));
         }
+        if let Some(g) = &self.gripper {
+            g.validate(file)?;
+        }
         Ok(())
     }
 
     /// The tensors the layout needs, as (name, shape) in a fixed order.
     pub fn tensor_shapes(&self) -> Vec<(String, Vec<usize>)> {
         let mut v = Vec::new();
-        let mut n_in = self.feature_dim();
+        let mut n_in = self.input_dim();
         for (i, &w) in self.action_layers.iter().enumerate() {
             v.push((format!("action.{i}.weight"), vec![w, n_in]));
             v.push((format!("action.{i}.bias"), vec![w]));

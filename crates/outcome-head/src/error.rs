@@ -138,6 +138,25 @@ pub enum Error {
         /// Flat index of the first non-finite value.
         index: usize,
     },
+    /// A gripper descriptor component outside the family range the head was trained on.
+    #[error("gripper `{field}` = {value} is outside the family the head was trained on [{min}, {max}]")]
+    GripperOutOfRange {
+        /// The component's name (head.json `gripper.names`).
+        field: String,
+        /// The value given.
+        value: f32,
+        /// Smallest value of the family.
+        min: f32,
+        /// Largest value of the family.
+        max: f32,
+    },
+    /// A head conditioned on the gripper was used before its gripper was set, or a gripper was
+    /// given to a head of one gripper.
+    #[error("gripper: {message}")]
+    Gripper {
+        /// What is wrong.
+        message: String,
+    },
     /// A probe update (Eq. tta) left the finite range: a gradient or an
     /// iterate became NaN or infinite.
     #[error("probe update diverged at step {step} (objective {loss} before that step)")]

@@ -3,8 +3,10 @@
 //! Layout (paper, "Corpus, Architecture, and Training"):
 //!
 //! ```text
-//! x     = (phi(a) - action_mean) / action_std             per candidate
-//!         phi: the action chart of head.json (crate::features)
+//! x     = ((phi(a) - action_mean) / action_std,           per candidate
+//!          (g - gripper.mean) / gripper.std)              phi: the action chart of head.json
+//!         (crate::features); g the gripper descriptor of a head conditioned on the gripper
+//!         (head.json `gripper`, set once with Head::set_gripper), absent otherwise
 //! e     = silu(A_L ... silu(A_1 x + a_1) ... + a_L)        action MLP, per candidate
 //! gamma = 1 + W_g z + b_g,  beta = W_b z + b_b             FiLM, per latent sample
 //! h_0   = gamma * e + beta                                 per (z, a) pair
@@ -124,6 +126,8 @@ pub struct Head {
     pub(crate) beta: Dense,
     pub(crate) trunk: Vec<Dense>,
     pub(crate) out: Dense,
+    /// The gripper descriptor g as given and normalised (set by [`Head::set_gripper`]).
+    gripper: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl Head {
@@ -136,7 +140,7 @@ impl Head {
     pub fn from_bundle(mut bundle: HeadBundle) -> Result<Self> {
         let spec = bundle.spec.clone();
         let features = spec.features(&bundle.dir.join(crate::bundle::HEAD_JSON))?;
-        let mut n_in = features.dim();
+        let mut n_in = spec.input_dim();
         let mut action = Vec::new();
         for (i, &w) in spec.action_layers.iter().enumerate() {
             action.push(Dense::take(&mut bundle, &format!("action.{i}"), n_in, w)?);
@@ -150,7 +154,32 @@ impl Head {
             n_in = w;
         }
         let out = Dense::take(&mut bundle, "out", n_in, N_OUTPUTS)?;
-        Ok(Self { spec, features, action, gamma, beta, trunk, out })
+        Ok(Self { spec, features, action, gamma, beta, trunk, out, gripper: None })
+    }
+
+    /// Sets the gripper descriptor g of a head conditioned on the gripper (head.json `gripper`):
+    /// every decision of this head is for that gripper.
+    ///
+    /// # Errors
+    /// [`Error::Gripper`] for a head of one gripper (no `gripper` block: it means the gripper it
+    /// was trained on); [`Error::InputShape`] for the wrong number of components;
+    /// [`Error::GripperOutOfRange`] naming the first component outside the family's range.
+    pub fn set_gripper(&mut self, g: &[f32]) -> Result<()> {
+        let Some(spec) = &self.spec.gripper else {
+            return Err(Error::Gripper {
+                message: "this head has no gripper descriptor (head.json without `gripper`): it is the head \
+                          of the one gripper it was trained on"
+                    .into(),
+            });
+        };
+        let norm = spec.normalise(g)?;
+        self.gripper = Some((g.to_vec(), norm));
+        Ok(())
+    }
+
+    /// The gripper descriptor set by [`Head::set_gripper`], if any.
+    pub fn gripper(&self) -> Option<&[f32]> {
+        self.gripper.as_ref().map(|(g, _)| g.as_slice())
     }
 
     /// The kernel path this head runs ([`crate::gemm`]): the process default
@@ -181,6 +210,7 @@ impl Head {
             beta: self.beta.repacked(isa),
             trunk: re(&self.trunk),
             out: self.out.repacked(isa),
+            gripper: self.gripper.clone(),
         })
     }
 
@@ -189,20 +219,37 @@ impl Head {
         self.features
     }
 
-    /// The normalised features `x = (phi(a) - action_mean) / action_std` of
-    /// `n_a` actions (row-major n_a x 7) into `x` (row-major n_a x F, F the
-    /// chart's feature count): the one input map of the action MLP, shared by
-    /// [`Head::forward`] and the probe likelihood of [`crate::tta`].
+    /// The normalised inputs of the action MLP for `n_a` actions (row-major
+    /// n_a x 7) into `x` (row-major n_a x [`HeadSpec::input_dim`]): each row
+    /// `(phi(a) - action_mean) / action_std` for the chart's F features, then
+    /// the normalised gripper descriptor of a head conditioned on it. The one
+    /// input map of the action MLP, shared by [`Head::forward`] and the probe
+    /// likelihood of [`crate::tta`]; the caller checked the gripper is set.
     pub(crate) fn normalised_features(&self, actions: &[f32], n_a: usize, x: &mut [f32]) {
         let a_dim = self.spec.action_dim;
         let f_dim = self.features.dim();
+        let width = self.spec.input_dim();
         let (mean, std) = (&self.spec.action_mean, &self.spec.action_std);
-        for (dst, src) in x[..n_a * f_dim].chunks_exact_mut(f_dim).zip(actions[..n_a * a_dim].chunks_exact(a_dim)) {
-            self.features.map(src, dst);
+        let g = self.gripper.as_ref().map_or(&[][..], |(_, n)| n.as_slice());
+        for (dst, src) in x[..n_a * width].chunks_exact_mut(width).zip(actions[..n_a * a_dim].chunks_exact(a_dim)) {
+            self.features.map(src, &mut dst[..f_dim]);
             for c in 0..f_dim {
                 dst[c] = (dst[c] - mean[c]) / std[c];
             }
+            dst[f_dim..].copy_from_slice(g);
         }
+    }
+
+    /// [`Error::Gripper`] when the head reads a gripper descriptor that was not set.
+    pub(crate) fn check_gripper(&self) -> Result<()> {
+        if self.spec.gripper.is_some() && self.gripper.is_none() {
+            return Err(Error::Gripper {
+                message: "this head is conditioned on the gripper (head.json `gripper`): set it with \
+                          Head::set_gripper before scoring"
+                    .into(),
+            });
+        }
+        Ok(())
     }
 
     /// The layout read from `head.json`.
@@ -258,7 +305,7 @@ impl Head {
                 return Err(Error::NonFiniteInput { name, index });
             }
         }
-        Ok(())
+        self.check_gripper()
     }
 
     /// Evaluates the head on every pair of `k` latent samples `z` (row-major
@@ -290,7 +337,7 @@ impl Head {
         let emb_width = self.gamma.n_out;
 
         // Action MLP, once per candidate.
-        grow(&mut scratch.norm, n_a * self.features.dim());
+        grow(&mut scratch.norm, n_a * self.spec.input_dim());
         self.normalised_features(actions, n_a, &mut scratch.norm);
         let w = widest(&self.action);
         grow(&mut scratch.emb[0], n_a * w);

@@ -13,7 +13,7 @@ pub mod peak;
 pub mod tta;
 
 pub use acquisition::{Acquisition, AcquisitionScratch, AcquisitionSpec, argmax_first};
-pub use bundle::{HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
+pub use bundle::{GripperSpec, HeadBundle, HeadSpec, Manifest, N_OUTPUTS, OUTPUT_NAMES, SCHEMA_VERSION};
 pub use error::{Error, Result};
 pub use features::ActionFeatures;
 pub use gemm::{Isa, active_isa};

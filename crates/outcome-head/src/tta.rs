@@ -307,7 +307,8 @@ impl<'a> HeadProbe<'a> {
         }
         // The features do not depend on z: the chart only changes this input,
         // not the reverse pass below.
-        let mut x = vec![0.0; head.action_features().dim()];
+        head.check_gripper()?;
+        let mut x = vec![0.0; head.spec().input_dim()];
         head.normalised_features(action, 1, &mut x);
         for layer in &head.action {
             let mut y = vec![0.0; layer.n_out];

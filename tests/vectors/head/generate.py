@@ -10,7 +10,9 @@ fixed inputs:
   ``rot6d`` case: top-down grasps at the axis-angle branch cut, see
   :func:`near_cut_actions`),
 - ``outputs`` (K, N_a, 6), the head on the cross product,
-- ``s``, ``v`` (N_a,), the mixture success mean and variance (divisor K).
+- ``s``, ``v`` (N_a,), the mixture success mean and variance (divisor K),
+- ``gripper`` (G,), the gripper descriptor, for the case of a head conditioned
+  on it (``d32-gripper``; the head's ``head.json`` has a ``gripper`` block).
 
 The Rust crate (``crates/outcome-head/tests/golden.rs``) and the bindings
 (``tests/test_head_golden.py``) must reproduce them within 1e-5 absolute.
@@ -38,6 +40,15 @@ from obtrain.distributions import success_moments
 from obtrain.export import export_head, fresh_head, write_manifest
 
 HERE = Path(__file__).resolve().parent
+#: The gripper descriptor's components (the wrench crate's gripper::DESCRIPTOR; docs/wrench.md).
+GRIPPER_NAMES = (
+    "max_opening_m",
+    "pad_width_m",
+    "pad_height_m",
+    "finger_depth_m",
+    "max_grip_force_n",
+    "pad_friction",
+)
 
 #: name -> (config, seed); at least three random heads, d in {16, 32, 64}, one non-default layer list.
 CASES: dict[str, tuple[HeadConfig, int]] = {
@@ -46,6 +57,7 @@ CASES: dict[str, tuple[HeadConfig, int]] = {
     "d64-default": (HeadConfig(latent_dim=64), 13),
     "d32-layers": (HeadConfig(latent_dim=32, action_layers=(128, 64), trunk_layers=(96, 48, 32)), 14),
     "d32-rot6d": (HeadConfig(latent_dim=32, action_features="rot6d"), 15),
+    "d32-gripper": (HeadConfig(latent_dim=32, action_features="rot6d", gripper_names=GRIPPER_NAMES), 16),
 }
 K, N_A = 5, 6
 
@@ -103,19 +115,22 @@ def write_case(name: str, config: HeadConfig, seed: int) -> None:
         actions = model.action_mean + model.action_std * torch.randn(N_A, 7, generator=gen)
     else:
         actions = near_cut_actions(model, gen)
+    tensors: dict[str, torch.Tensor] = {}
+    g = None
+    if config.gripper_dim:  # a descriptor inside the family, away from its mean
+        g = model.gripper_mean + model.gripper_std * (2.0 * torch.rand(config.gripper_dim, generator=gen) - 1.0)
+        tensors["gripper"] = g.contiguous()
     with torch.no_grad():
-        outputs = model.cross(z, actions)
+        outputs = model.cross(z, actions, g)
         s, v = success_moments(outputs[..., 0], dim=0)
-    save_file(
-        {
-            "z": z.contiguous(),
-            "actions": actions.contiguous(),
-            "outputs": outputs.contiguous(),
-            "s": s.contiguous(),
-            "v": v.contiguous(),
-        },
-        str(out / "io.safetensors"),
-    )
+    tensors |= {
+        "z": z.contiguous(),
+        "actions": actions.contiguous(),
+        "outputs": outputs.contiguous(),
+        "s": s.contiguous(),
+        "v": v.contiguous(),
+    }
+    save_file(tensors, str(out / "io.safetensors"))
     write_manifest(out)
 
 

@@ -51,6 +51,9 @@ class HeadConfig:
     trunk_layers: tuple[int, ...] = field(default_factory=tuple)
     activation: str = "silu"
     action_features: str = "axis_angle"
+    gripper_names: tuple[str, ...] = ()
+    """Components of the gripper descriptor g the head is conditioned on (issue 19), in input order;
+    empty: a head of one gripper (the one it was trained on)."""
 
     def __post_init__(self) -> None:
         if not self.action_layers:
@@ -73,16 +76,33 @@ class HeadConfig:
             widths = getattr(self, name)
             if any(w <= 0 for w in widths):
                 raise ValueError(f"{name} must hold positive widths, got {widths}")
+        object.__setattr__(self, "gripper_names", tuple(str(n) for n in self.gripper_names))
+        if len(set(self.gripper_names)) != len(self.gripper_names) or "" in self.gripper_names:
+            raise ValueError(f"gripper_names must be distinct non-empty names, got {self.gripper_names}")
 
     @property
     def feature_dim(self) -> int:
         """Features per action under :attr:`action_features` (the action MLP's input width)."""
         return ACTION_FEATURES[self.action_features]
 
+    @property
+    def gripper_dim(self) -> int:
+        """Components G of the gripper descriptor (0: a head of one gripper)."""
+        return len(self.gripper_names)
+
+    @property
+    def input_dim(self) -> int:
+        """Width of the action MLP's input: the chart's features, then the gripper's."""
+        return self.feature_dim + self.gripper_dim
+
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
         d["action_layers"] = list(self.action_layers)
         d["trunk_layers"] = list(self.trunk_layers)
+        if self.gripper_names:
+            d["gripper_names"] = list(self.gripper_names)
+        else:  # a head of one gripper records what it did before the field existed (same hashes)
+            del d["gripper_names"]
         return d
 
     @staticmethod
@@ -98,6 +118,8 @@ class HeadConfig:
             trunk_layers=tuple(d["trunk_layers"]),
             activation=d["activation"],
             action_features=d.get("action_features", "axis_angle"),
+            # a checkpoint's head_config lists gripper_names; head.json has a gripper block
+            gripper_names=tuple(d.get("gripper_names") or (d.get("gripper") or {}).get("names", ())),
         )
 
 

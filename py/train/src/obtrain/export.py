@@ -26,9 +26,12 @@ def _exact_floats(t: torch.Tensor) -> list[float]:
     return [float(v) for v in t.detach().cpu().numpy().astype(np.float32)]
 
 
+GRIPPER_BUFFERS = ("gripper_mean", "gripper_std", "gripper_min", "gripper_max")
+
+
 def head_spec(model: OutcomeHead, config_hash: str) -> dict[str, Any]:
     c = model.config
-    return {
+    spec: dict[str, Any] = {
         "schema_version": HEAD_SCHEMA_VERSION,
         "latent_dim": c.latent_dim,
         "action_dim": c.action_dim,
@@ -42,6 +45,15 @@ def head_spec(model: OutcomeHead, config_hash: str) -> dict[str, Any]:
         "outputs": list(OUTPUT_NAMES),
         "config_hash": config_hash,
     }
+    if c.gripper_dim:
+        spec["gripper"] = {
+            "names": list(c.gripper_names),
+            "min": _exact_floats(model.gripper_min),
+            "max": _exact_floats(model.gripper_max),
+            "mean": _exact_floats(model.gripper_mean),
+            "std": _exact_floats(model.gripper_std),
+        }
+    return spec
 
 
 def head_tensors(model: OutcomeHead) -> dict[str, torch.Tensor]:
@@ -76,11 +88,14 @@ def load_head_bundle(bundle: Path) -> OutcomeHead:
     spec = json.loads((bundle / "head.json").read_text())
     model = OutcomeHead(HeadConfig.from_dict(spec))
     missing, unexpected = model.load_state_dict(load_file(str(bundle / "head.safetensors")), strict=False)
-    if set(missing) != {"action_mean", "action_std"} or unexpected:
+    if set(missing) != {"action_mean", "action_std", *GRIPPER_BUFFERS} or unexpected:
         raise ValueError(
             f"{bundle}: head tensors do not match head.json (missing {missing}, unexpected {unexpected})"
         )
     model.set_action_normalisation(torch.tensor(spec["action_mean"]), torch.tensor(spec["action_std"]))
+    if "gripper" in spec:
+        g = spec["gripper"]
+        model.set_gripper_family(*(torch.tensor(g[k]) for k in ("mean", "std", "min", "max")))
     return model.eval()
 
 
@@ -89,7 +104,8 @@ def fresh_head(config: HeadConfig, seed: int, randomise_normalisation: bool = Tr
 
     With ``randomise_normalisation`` the action mean/std (one per feature of the
     chart) are drawn too, so that tests exercise the normalisation rather than
-    the identity.
+    the identity. A head conditioned on the gripper always gets a drawn gripper
+    normalisation and family (mean +- 3 std), which export needs finite.
     """
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
@@ -98,6 +114,10 @@ def fresh_head(config: HeadConfig, seed: int, randomise_normalisation: bool = Tr
         mean = torch.randn(config.feature_dim, generator=gen) * 0.1
         std = torch.rand(config.feature_dim, generator=gen) * 0.5 + 0.1
         model.set_action_normalisation(mean, std)
+    if config.gripper_dim:  # drawn after the action's, so heads without a gripper are unchanged
+        g_mean = torch.randn(config.gripper_dim, generator=gen)
+        g_std = torch.rand(config.gripper_dim, generator=gen) * 0.5 + 0.1
+        model.set_gripper_family(g_mean, g_std, g_mean - 3.0 * g_std, g_mean + 3.0 * g_std)
     return model
 
 

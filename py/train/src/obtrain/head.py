@@ -3,7 +3,8 @@
 Layout (paper, "Corpus, Architecture, and Training"; the Rust crate
 ``outcome-head`` implements the same function for inference)::
 
-    x     = (phi(a) - action_mean) / action_std           phi: the action chart
+    x     = ((phi(a) - action_mean) / action_std,         phi: the action chart
+             (g - gripper_mean) / gripper_std)            g: the gripper descriptor (optional)
     e     = silu(A_L ... silu(A_1 x + a_1) ... + a_L)      action MLP
     gamma = 1 + W_g z + b_g,  beta = W_b z + b_b           FiLM on z
     h     = gamma * e + beta                               applied once
@@ -17,9 +18,16 @@ Axis-angle jumps at rotation angle pi (+pi n and -pi n are one rotation, and
 every top-down grasp has angle pi); the two columns of R do not.
 :func:`action_features` is the one implementation in Python, the Rust crate's
 ``features.rs`` evaluates the same expressions in f32.
+
+The gripper descriptor g (``HeadConfig.gripper_names``, issue 19): a head conditioned on the gripper
+reads the normalised g after the action's features, the same g for every candidate of a decision;
+the family's ranges (``gripper_min``/``gripper_max``) are exported so that a loader refuses a g
+outside them. A head without ``gripper_names`` is the head of the one gripper it was trained on.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -83,6 +91,10 @@ class OutcomeHead(nn.Module):
 
     action_mean: torch.Tensor
     action_std: torch.Tensor
+    gripper_mean: torch.Tensor
+    gripper_std: torch.Tensor
+    gripper_min: torch.Tensor
+    gripper_max: torch.Tensor
 
     def __init__(self, config: HeadConfig | None = None) -> None:
         super().__init__()
@@ -90,8 +102,13 @@ class OutcomeHead(nn.Module):
         c = self.config
         self.register_buffer("action_mean", torch.zeros(c.feature_dim))
         self.register_buffer("action_std", torch.ones(c.feature_dim))
+        g = c.gripper_dim
+        self.register_buffer("gripper_mean", torch.zeros(g))
+        self.register_buffer("gripper_std", torch.ones(g))
+        self.register_buffer("gripper_min", torch.full((g,), -math.inf))
+        self.register_buffer("gripper_max", torch.full((g,), math.inf))
         layers: list[nn.Module] = []
-        n_in = c.feature_dim
+        n_in = c.input_dim
         for w in c.action_layers:
             layers.append(nn.Linear(n_in, w))
             n_in = w
@@ -125,6 +142,33 @@ class OutcomeHead(nn.Module):
         std = f.std(dim=0, correction=0).float().clamp(min=min_std)
         self.set_action_normalisation(f.mean(dim=0).float(), std)
 
+    def set_gripper_family(
+        self, mean: torch.Tensor, std: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor
+    ) -> None:
+        """Sets the gripper normalisation (mean, std > 0) and the family's ranges [lo, hi], G values each."""
+        n = self.config.gripper_dim
+        for name, t in (("mean", mean), ("std", std), ("min", lo), ("max", hi)):
+            if t.shape != (n,):
+                raise ValueError(
+                    f"gripper {name} needs {n} values ({self.config.gripper_names}), got {t.shape}"
+                )
+        if torch.any(std <= 0) or torch.any(lo > hi):
+            raise ValueError("gripper std must be positive and min <= max")
+        self.gripper_mean.copy_(mean.to(self.gripper_mean))
+        self.gripper_std.copy_(std.to(self.gripper_std))
+        self.gripper_min.copy_(lo.to(self.gripper_min))
+        self.gripper_max.copy_(hi.to(self.gripper_max))
+
+    def gripper_input(self, g: torch.Tensor | None, batch: tuple[int, ...]) -> torch.Tensor | None:
+        """The normalised descriptor broadcast to ``batch`` + (G,), or None for a head of one gripper."""
+        if self.config.gripper_dim == 0:
+            if g is not None:
+                raise ValueError("this head has no gripper descriptor (it is the head of one gripper)")
+            return None
+        if g is None:
+            raise ValueError(f"this head is conditioned on the gripper: pass g ({self.config.gripper_names})")
+        return ((g - self.gripper_mean) / self.gripper_std).expand(*batch, self.config.gripper_dim)
+
     def features(self, a: torch.Tensor) -> torch.Tensor:
         """The chart's features of actions a (..., 7), in the dtype of ``a``."""
         return action_features(a, self.config.action_features)
@@ -132,9 +176,12 @@ class OutcomeHead(nn.Module):
     def n_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
-    def embed_actions(self, a: torch.Tensor) -> torch.Tensor:
-        """Action embedding e(a), once per action: (..., 7) -> (..., E)."""
+    def embed_actions(self, a: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
+        """Action embedding e(a, g), once per action: (..., 7) -> (..., E); g (G,) or (..., G)."""
         h = (self.features(a) - self.action_mean) / self.action_std
+        gn = self.gripper_input(g, tuple(a.shape[:-1]))
+        if gn is not None:
+            h = torch.cat((h, gn.to(h.dtype)), dim=-1)
         for layer in self.action:
             h = self.act(layer(h))
         return h
@@ -146,17 +193,18 @@ class OutcomeHead(nn.Module):
         out: torch.Tensor = self.out(h)
         return out
 
-    def forward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """Outputs for matching pairs: z (..., d) and a (..., 7) broadcast to (..., 6)."""
+    def forward(self, z: torch.Tensor, a: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
+        """Outputs for matching pairs: z (..., d) and a (..., 7) broadcast to (..., 6); g the gripper
+        descriptor of each pair's scene ((..., G) or (G,)) for a head conditioned on it."""
         gamma, beta = self.film(z)
-        return self.head_from_film(gamma, beta, self.embed_actions(a))
+        return self.head_from_film(gamma, beta, self.embed_actions(a, g))
 
-    def cross(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """The K x N_a cross product: z (K, d), a (N_a, 7) -> (K, N_a, 6).
+    def cross(self, z: torch.Tensor, a: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
+        """The K x N_a cross product: z (K, d), a (N_a, 7) -> (K, N_a, 6); g (G,) the gripper.
 
         FiLM parameters are computed once per z and the embedding once per a,
         as in the Rust crate.
         """
         gamma, beta = self.film(z)
-        e = self.embed_actions(a)
+        e = self.embed_actions(a, g)
         return self.head_from_film(gamma[:, None, :], beta[:, None, :], e[None, :, :])
