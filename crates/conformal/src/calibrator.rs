@@ -3,7 +3,7 @@
 use rand_chacha::ChaCha8Rng;
 use rand_core::{Rng, SeedableRng};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::scenes::Scenes;
 use crate::split::{Calibration, Protocol, score};
 
@@ -126,6 +126,22 @@ impl Calibrator for SelectedAction {
     }
 }
 
+impl Protocol {
+    /// The calibrator of this protocol; `seed` is the candidate randomisation
+    /// of one-per-scene (ignored by the others).
+    ///
+    /// # Errors
+    /// [`Error::MissingSeed`] for one-per-scene without a seed.
+    pub fn calibrator(self, seed: Option<u64>) -> Result<Box<dyn Calibrator + Send + Sync>> {
+        Ok(match (self, seed) {
+            (Protocol::OnePerScene, Some(seed)) => Box::new(OnePerScene { seed }),
+            (Protocol::OnePerScene, None) => return Err(Error::MissingSeed),
+            (Protocol::AllPairs, _) => Box::new(AllPairs),
+            (Protocol::SelectedAction, _) => Box::new(SelectedAction),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -150,6 +166,35 @@ mod tests {
         assert_eq!(a, b);
         assert_ne!(a, c);
         assert!(a.iter().all(|&j| j < 8));
+    }
+
+    #[test]
+    fn calibrator_by_protocol_name() {
+        for name in ["one-per-scene", "all-pairs", "selected-action"] {
+            let p: Protocol = name.parse().unwrap();
+            assert_eq!(p.calibrator(Some(1)).unwrap().protocol(), p);
+            assert_eq!(p.as_str(), name);
+        }
+        assert_eq!(Protocol::OnePerScene.calibrator(Some(9)).unwrap().seed(), Some(9));
+        assert!(matches!(Protocol::OnePerScene.calibrator(None), Err(Error::MissingSeed)));
+        assert_eq!(Protocol::SelectedAction.calibrator(None).unwrap().protocol(), Protocol::SelectedAction);
+        let e = "pairs".parse::<Protocol>().unwrap_err();
+        assert!(matches!(&e, Error::UnknownProtocol { name } if name == "pairs"), "{e}");
+        assert!(e.to_string().contains("\"pairs\""), "{e}");
+    }
+
+    #[test]
+    fn enum_names_are_the_serialised_names() {
+        use crate::{AcceptRule, Regime};
+        for r in [Regime::OrderStatistic, Regime::FullSet, Regime::EmptySet] {
+            assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{}\"", r.as_str()));
+        }
+        for r in [AcceptRule::Singleton, AcceptRule::AboveThreshold] {
+            assert_eq!(serde_json::to_string(&r).unwrap(), format!("\"{r}\""));
+        }
+        for p in [Protocol::OnePerScene, Protocol::AllPairs, Protocol::SelectedAction] {
+            assert_eq!(serde_json::to_string(&p).unwrap(), format!("\"{p}\""));
+        }
     }
 
     #[test]

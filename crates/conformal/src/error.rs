@@ -135,6 +135,16 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
+    /// A protocol name is none of those written in `calibration.json`.
+    #[error("protocol must be \"one-per-scene\", \"all-pairs\" or \"selected-action\", got {name:?}")]
+    UnknownProtocol {
+        /// The name as given.
+        name: String,
+    },
+    /// The one-per-scene protocol was asked for without the seed of its
+    /// candidate randomisation.
+    #[error("the one-per-scene protocol needs a seed")]
+    MissingSeed,
 }
 
 /// Shorthand for results of this crate.

@@ -84,6 +84,15 @@ impl std::fmt::Display for Protocol {
     }
 }
 
+impl std::str::FromStr for Protocol {
+    type Err = Error;
+
+    /// [`Protocol::parse`], with [`Error::UnknownProtocol`] for any other name.
+    fn from_str(name: &str) -> Result<Self> {
+        Self::parse(name).ok_or_else(|| Error::UnknownProtocol { name: name.to_string() })
+    }
+}
+
 /// When a candidate passes the filter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -93,6 +102,22 @@ pub enum AcceptRule {
     Singleton,
     /// The selected-action rule: `s > q_hat`.
     AboveThreshold,
+}
+
+impl AcceptRule {
+    /// The kebab-case name (as serialised): `"singleton"` or `"above-threshold"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Singleton => "singleton",
+            Self::AboveThreshold => "above-threshold",
+        }
+    }
+}
+
+impl std::fmt::Display for AcceptRule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
 }
 
 /// The prediction set `C(o, a)` of Eq. predset.
@@ -156,6 +181,23 @@ pub enum Regime {
     EmptySet,
 }
 
+impl Regime {
+    /// The kebab-case name (as serialised): `"order-statistic"`, `"full-set"` or `"empty-set"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::OrderStatistic => "order-statistic",
+            Self::FullSet => "full-set",
+            Self::EmptySet => "empty-set",
+        }
+    }
+}
+
+impl std::fmt::Display for Regime {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// The filter at one level: a threshold `q_hat`, how it was obtained, and the
 /// acceptance rule. Cheap to copy; built by [`Calibration::filter`] and
 /// [`Calibration::filter_at`] in O(1).
@@ -203,6 +245,16 @@ impl Filter {
     pub fn accepts(&self, s: f64) -> Result<bool> {
         check_probability(0, s)?;
         Ok(self.accepts_unchecked(s))
+    }
+
+    /// Pass/fail of each candidate, in order.
+    ///
+    /// # Errors
+    /// [`Error::NonFiniteScore`] / [`Error::ScoreOutOfRange`] (with the index)
+    /// for bad `s`.
+    pub fn accept_mask(&self, s: &[f64]) -> Result<Vec<bool>> {
+        check_probabilities(s)?;
+        Ok(s.iter().map(|&v| self.accepts_unchecked(v)).collect())
     }
 
     /// The filtered set `A_filt`: indices of the candidates that pass, in

@@ -20,6 +20,7 @@ fn non_finite_s() {
         assert!(matches!(pair_scores(&s, &y), Err(Error::NonFiniteScore { index: 2, .. })));
         let f = small_calibration().filter();
         assert!(matches!(f.filter(&s), Err(Error::NonFiniteScore { index: 2, .. })));
+        assert!(matches!(f.accept_mask(&s), Err(Error::NonFiniteScore { index: 2, .. })));
         assert!(matches!(f.accepts(bad), Err(Error::NonFiniteScore { .. })));
         assert!(matches!(f.prediction_set(bad), Err(Error::NonFiniteScore { .. })));
         let mut aci = Aci::new(small_calibration(), 0.01).unwrap();
@@ -28,6 +29,15 @@ fn non_finite_s() {
     }
     let mut aci = Aci::new(small_calibration(), 0.01).unwrap();
     assert!(matches!(aci.observe_score(f64::NAN), Err(Error::NonFiniteScore { .. })));
+}
+
+#[test]
+fn accept_mask_is_accepts_of_each() {
+    let f = small_calibration().filter();
+    let s = [0.0, 0.05, 0.5, 0.95, 1.0];
+    let want: Vec<bool> = s.iter().map(|&v| f.accepts(v).unwrap()).collect();
+    assert_eq!(f.accept_mask(&s).unwrap(), want);
+    assert!(want.iter().any(|&a| a) && !want.iter().all(|&a| a));
 }
 
 #[test]

@@ -147,6 +147,21 @@ impl LogLik {
         }
     }
 
+    /// [`LogLik::of`] for each row of 6 outputs and its outcome, in order.
+    ///
+    /// # Errors
+    /// [`Error::InputShape`] unless `outputs` holds 6 values per outcome.
+    pub fn of_rows(outputs: &[f32], outcomes: &[Outcome]) -> Result<Vec<Self>> {
+        if outputs.len() != N_OUTPUTS * outcomes.len() {
+            return Err(Error::InputShape {
+                name: "outputs",
+                expected: format!("{} values ({N_OUTPUTS} per outcome)", N_OUTPUTS * outcomes.len()),
+                found: format!("{} values", outputs.len()),
+            });
+        }
+        Ok(outputs.chunks_exact(N_OUTPUTS).zip(outcomes).map(|(row, &y)| Self::of(row, y)).collect())
+    }
+
     /// log p(y | z, a), the sum of the three factors.
     pub fn total(&self) -> f64 {
         self.success + self.margin + self.slip
@@ -261,6 +276,17 @@ impl Head {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn log_lik_of_rows_is_of_each_row() {
+        let outputs: Vec<f32> = (0..2 * N_OUTPUTS).map(|i| 0.1 * i as f32 - 0.3).collect();
+        let ys =
+            [Outcome { success: true, margin: 0.2, slip: 0.0 }, Outcome { success: false, margin: -0.1, slip: 0.01 }];
+        let rows = LogLik::of_rows(&outputs, &ys).unwrap();
+        assert_eq!(rows, vec![LogLik::of(&outputs[..N_OUTPUTS], ys[0]), LogLik::of(&outputs[N_OUTPUTS..], ys[1])]);
+        let e = LogLik::of_rows(&outputs[1..], &ys).unwrap_err();
+        assert!(matches!(e, Error::InputShape { name: "outputs", .. }), "{e}");
+    }
 
     /// Named regression `variance_divisor_k` (docs/contracts.md); paper "Decision Rule", Eq. svar: v is
     /// the maximum-likelihood variance with divisor K. Bessel's K/(K-1) would

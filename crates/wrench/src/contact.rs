@@ -36,7 +36,35 @@ pub enum Miss {
     PalmCollision,
 }
 
+impl Jaw {
+    /// The jaw's index in array outputs: 0 negative, 1 positive.
+    pub fn index(self) -> u8 {
+        u8::from(self == Jaw::Positive)
+    }
+}
+
+/// The name of each miss code, indexed by the code: code 0 is "contact" (the
+/// grasp touches), codes 1 to 5 are [`Miss::code`]'s. The Python bindings
+/// expose it as `outcome_bottleneck.wrench.MISS_CODES`.
+pub const MISS_CODE_NAMES: [&str; 6] = [
+    "contact",
+    "no_contact_negative_jaw",
+    "no_contact_positive_jaw",
+    "pad_inside_object_negative_jaw",
+    "pad_inside_object_positive_jaw",
+    "palm_collision",
+];
+
 impl Miss {
+    /// Every miss, in code order (codes 1 to 5).
+    pub const ALL: [Miss; 5] = [
+        Miss::NoContact { jaw: Jaw::Negative },
+        Miss::NoContact { jaw: Jaw::Positive },
+        Miss::PadInsideObject { jaw: Jaw::Negative },
+        Miss::PadInsideObject { jaw: Jaw::Positive },
+        Miss::PalmCollision,
+    ];
+
     /// A small integer code for array outputs (0 is reserved for "contact").
     pub fn code(&self) -> u8 {
         match self {
@@ -46,6 +74,16 @@ impl Miss {
             Miss::PadInsideObject { jaw: Jaw::Positive } => 4,
             Miss::PalmCollision => 5,
         }
+    }
+
+    /// The name of [`Miss::code`] in [`MISS_CODE_NAMES`].
+    pub fn name(&self) -> &'static str {
+        MISS_CODE_NAMES[usize::from(self.code())]
+    }
+
+    /// The miss of a code 1 to 5 (`None` for 0, "contact", and unknown codes).
+    pub fn from_code(code: u8) -> Option<Miss> {
+        Miss::ALL.into_iter().find(|m| m.code() == code)
     }
 }
 

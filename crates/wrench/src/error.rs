@@ -109,6 +109,12 @@ pub enum Error {
         /// The offending value.
         value: f64,
     },
+    /// A bounding-box fit was asked for by a name that is not one of [`crate::ObbFit`]'s.
+    #[error("unknown bounding-box fit {name:?}: expected \"best\", \"pca\" or \"refined\"")]
+    UnknownObbFit {
+        /// The name as given.
+        name: String,
+    },
     /// A user-supplied probe map failed (for example a Python callable raised).
     #[error("probe map failed: {message}")]
     ProbeMapFailed {

@@ -82,6 +82,31 @@ impl GripperConfig {
         Ok(cfg)
     }
 
+    /// A copy with the contact patch grid replaced where given (`None` keeps
+    /// the current side); each side must be in `1..=MAX_PATCH_SIDE`, as in a
+    /// config file.
+    ///
+    /// # Errors
+    /// [`Error::InvalidConfig`] naming `contact.patch_rows` / `contact.patch_cols`
+    /// (file `<with_patch>`).
+    pub fn with_patch(&self, patch_rows: Option<usize>, patch_cols: Option<usize>) -> Result<Self, Error> {
+        for (v, field) in [(patch_rows, "contact.patch_rows"), (patch_cols, "contact.patch_cols")] {
+            if let Some(n) = v
+                && !(1..=MAX_PATCH_SIDE).contains(&n)
+            {
+                return Err(Error::InvalidConfig {
+                    file: PathBuf::from("<with_patch>"),
+                    field: field.into(),
+                    reason: format!("expected 1..={MAX_PATCH_SIDE}, got {n}"),
+                });
+            }
+        }
+        let mut g = self.clone();
+        g.patch_rows = patch_rows.unwrap_or(g.patch_rows);
+        g.patch_cols = patch_cols.unwrap_or(g.patch_cols);
+        Ok(g)
+    }
+
     /// The config file of this repository, `configs/gripper.toml`, found from
     /// this crate's manifest directory at build time.
     pub fn repository_default_path() -> PathBuf {

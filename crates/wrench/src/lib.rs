@@ -11,7 +11,7 @@ pub mod quality;
 pub mod state;
 pub mod wrench_space;
 
-pub use contact::{Contact, GraspContacts, Jaw, Miss, grasp_contacts};
+pub use contact::{Contact, GraspContacts, Jaw, MISS_CODE_NAMES, Miss, grasp_contacts};
 pub use error::Error;
 pub use gripper::GripperConfig;
 pub use ident::{
@@ -19,5 +19,5 @@ pub use ident::{
     rank_and_kernel,
 };
 pub use margin::{GraspEvaluation, GraspLabel, evaluate, evaluate_batch, evaluate_vectors};
-pub use obb::{Obb, ObbMethod, fit_obb, fit_obb_pca, fit_obb_refined};
+pub use obb::{Obb, ObbFit, ObbMethod, fit_obb, fit_obb_pca, fit_obb_refined};
 pub use state::{ACTION_DIM, GraspAction, ObjectState, STATE_DIM, rotation_from_axis_angle};

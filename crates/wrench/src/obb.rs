@@ -20,6 +20,70 @@ pub enum ObbMethod {
     RefinedPca,
 }
 
+impl ObbMethod {
+    /// The name reported with a box: `"parry_pca"` or `"refined_pca"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::ParryPca => "parry_pca",
+            Self::RefinedPca => "refined_pca",
+        }
+    }
+}
+
+impl std::fmt::Display for ObbMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Which fit to run, chosen by name: `"best"` ([`fit_obb`]), `"pca"`
+/// ([`fit_obb_pca`]) or `"refined"` ([`fit_obb_refined`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ObbFit {
+    /// The tighter of the two fits.
+    #[default]
+    Best,
+    /// parry's covariance box.
+    Pca,
+    /// The PCA box refined over rotations.
+    Refined,
+}
+
+impl ObbFit {
+    /// The name [`std::str::FromStr`] accepts.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Best => "best",
+            Self::Pca => "pca",
+            Self::Refined => "refined",
+        }
+    }
+
+    /// Runs this fit on `points`.
+    ///
+    /// # Errors
+    /// As [`fit_obb`].
+    pub fn fit(self, points: &[[f64; 3]]) -> Result<Obb, Error> {
+        match self {
+            Self::Best => fit_obb(points),
+            Self::Pca => fit_obb_pca(points),
+            Self::Refined => fit_obb_refined(points),
+        }
+    }
+}
+
+impl std::str::FromStr for ObbFit {
+    type Err = Error;
+
+    /// `"best"`, `"pca"` or `"refined"`; anything else is [`Error::UnknownObbFit`].
+    fn from_str(name: &str) -> Result<Self, Error> {
+        [Self::Best, Self::Pca, Self::Refined]
+            .into_iter()
+            .find(|f| f.as_str() == name)
+            .ok_or_else(|| Error::UnknownObbFit { name: name.to_string() })
+    }
+}
+
 /// An oriented bounding box.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obb {
