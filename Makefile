@@ -66,12 +66,15 @@ fmt:
 	cargo fmt --all
 	$(VENV)/bin/ruff format $(PY_SOURCES)
 
-lint: $(DEPS_STAMP)
+# lint installs the bindings first: stubtest checks the stubs against the built module.
+lint: $(DEPS_STAMP) bindings
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	cargo run -q -p decision-node -- schemas --check crates/decision-node/schemas
 	$(VENV)/bin/ruff check $(PY_SOURCES)
 	$(VENV)/bin/mypy
+	$(PY) crates/python/gen_surface.py --check
+	$(PY) -m mypy.stubtest outcome_bottleneck
 
 test-rust:
 	cargo test --workspace

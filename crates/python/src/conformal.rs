@@ -3,132 +3,22 @@
 //!
 //! Only conversions live here: numpy float64/float32 arrays (float32 widened
 //! exactly) and bool/integer label arrays in, numpy arrays and plain Python
-//! values out, and one exception class per `conformal::Error` variant, all
-//! subclasses of `ConformalError` (itself a `ValueError`).
+//! values out, and errors through `to_py`: one exception class per
+//! `conformal::Error` variant, all subclasses of `ConformalError` (itself a
+//! `ValueError`), generated from `surface.toml` into `surface.rs`.
 
 use conformal::diagnostics;
 use conformal::{
-    AcceptRule, Aci as RsAci, AciConfig, AciStep, AllPairs, Calibration as RsCalibration, Calibrator, Error,
-    Filter as RsFilter, OnePerScene, Projection, Protocol, Regime, Scenes, SelectedAction,
+    Aci as RsAci, AciConfig, AciStep, Calibration as RsCalibration, Error, Filter as RsFilter, OnePerScene, Projection,
+    Protocol, Scenes,
 };
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArrayDyn};
-use pyo3::create_exception;
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFrozenSet};
 
 use crate::convert::{floats, type_name};
-
-create_exception!(
-    outcome_bottleneck.conformal,
-    ConformalError,
-    crate::OutcomeBottleneckError,
-    "Base class of every conformal error."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    NonFiniteScoreError,
-    ConformalError,
-    "A predicted probability s is NaN or infinite."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    ScoreOutOfRangeError,
-    ConformalError,
-    "A predicted probability s lies outside [0, 1]."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    InvalidLabelError,
-    ConformalError,
-    "A success label is neither 0 nor 1."
-);
-create_exception!(outcome_bottleneck.conformal, InvalidAlphaError, ConformalError, "alpha is not inside (0, 1).");
-create_exception!(
-    outcome_bottleneck.conformal,
-    InvalidLevelError,
-    ConformalError,
-    "An ACI level alpha_t is not finite."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    InvalidGammaError,
-    ConformalError,
-    "The ACI step size gamma is not a finite number > 0."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    InvalidProjectionError,
-    ConformalError,
-    "The ACI projection interval is not finite with lower < upper."
-);
-create_exception!(outcome_bottleneck.conformal, EmptyCalibrationError, ConformalError, "The calibration set is empty.");
-create_exception!(
-    outcome_bottleneck.conformal,
-    EmptyInputError,
-    ConformalError,
-    "A diagnostic was asked of an empty input."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    CalibrationTooSmallError,
-    ConformalError,
-    "n < ceil(1/alpha - 1): refused rather than clamped."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    ShapeMismatchError,
-    ConformalError,
-    "Array lengths or shapes do not agree."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    InvalidWindowError,
-    ConformalError,
-    "A window or segment length is 0 or longer than the sequence."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    InadmissibleScoreError,
-    ConformalError,
-    "A calibration score is not admissible for its protocol."
-);
-create_exception!(
-    outcome_bottleneck.conformal,
-    CalibrationIoError,
-    ConformalError,
-    "calibration.json could not be read or written."
-);
-create_exception!(outcome_bottleneck.conformal, CalibrationJsonError, ConformalError, "calibration.json is not JSON.");
-create_exception!(
-    outcome_bottleneck.conformal,
-    CalibrationFieldError,
-    ConformalError,
-    "A calibration.json field is missing, mistyped or inconsistent."
-);
-
-/// Maps each `conformal::Error` variant to its exception class.
-fn to_py(e: Error) -> PyErr {
-    let msg = e.to_string();
-    match e {
-        Error::NonFiniteScore { .. } => NonFiniteScoreError::new_err(msg),
-        Error::ScoreOutOfRange { .. } => ScoreOutOfRangeError::new_err(msg),
-        Error::InvalidLabel { .. } => InvalidLabelError::new_err(msg),
-        Error::InvalidAlpha { .. } => InvalidAlphaError::new_err(msg),
-        Error::InvalidLevel { .. } => InvalidLevelError::new_err(msg),
-        Error::InvalidGamma { .. } => InvalidGammaError::new_err(msg),
-        Error::InvalidProjection { .. } => InvalidProjectionError::new_err(msg),
-        Error::EmptyCalibration => EmptyCalibrationError::new_err(msg),
-        Error::EmptyInput { .. } => EmptyInputError::new_err(msg),
-        Error::CalibrationTooSmall { .. } => CalibrationTooSmallError::new_err(msg),
-        Error::ShapeMismatch { .. } => ShapeMismatchError::new_err(msg),
-        Error::InvalidWindow { .. } => InvalidWindowError::new_err(msg),
-        Error::InadmissibleScore { .. } => InadmissibleScoreError::new_err(msg),
-        Error::CalibrationIo { .. } => CalibrationIoError::new_err(msg),
-        Error::CalibrationJson { .. } => CalibrationJsonError::new_err(msg),
-        Error::CalibrationField { .. } => CalibrationFieldError::new_err(msg),
-    }
-}
+use crate::surface::conformal::{self as surface, to_py};
 
 macro_rules! try_int_array {
     ($obj:expr, $($t:ty),*) => {
@@ -213,26 +103,7 @@ fn bools(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<bool>> {
 }
 
 fn protocol_arg(name: &str) -> PyResult<Protocol> {
-    Protocol::parse(name).ok_or_else(|| {
-        PyValueError::new_err(format!(
-            "protocol must be \"one-per-scene\", \"all-pairs\" or \"selected-action\", got {name:?}"
-        ))
-    })
-}
-
-fn regime_name(r: Regime) -> &'static str {
-    match r {
-        Regime::OrderStatistic => "order-statistic",
-        Regime::FullSet => "full-set",
-        Regime::EmptySet => "empty-set",
-    }
-}
-
-fn rule_name(r: AcceptRule) -> &'static str {
-    match r {
-        AcceptRule::Singleton => "singleton",
-        AcceptRule::AboveThreshold => "above-threshold",
-    }
+    name.parse().map_err(to_py)
 }
 
 /// The exact conformal rank ceil((n+1)(1-alpha)) of a calibration set of n.
@@ -274,17 +145,6 @@ fn one_per_scene_choices<'py>(
     Ok(v.into_pyarray(py))
 }
 
-fn calibrator(protocol: Protocol, seed: Option<u64>) -> PyResult<Box<dyn Calibrator + Send + Sync>> {
-    Ok(match (protocol, seed) {
-        (Protocol::OnePerScene, Some(seed)) => Box::new(OnePerScene { seed }),
-        (Protocol::OnePerScene, None) => {
-            return Err(PyValueError::new_err("the one-per-scene protocol needs a seed"));
-        }
-        (Protocol::AllPairs, _) => Box::new(AllPairs),
-        (Protocol::SelectedAction, _) => Box::new(SelectedAction),
-    })
-}
-
 /// The unit nonconformity scores a protocol computes from scenes (S, n_cand).
 #[pyfunction]
 #[pyo3(signature = (protocol, s, success, seed = None))]
@@ -295,7 +155,7 @@ fn unit_scores<'py>(
     success: &Bound<'py, PyAny>,
     seed: Option<u64>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-    let c = calibrator(protocol_arg(protocol)?, seed)?;
+    let c = protocol_arg(protocol)?.calibrator(seed).map_err(to_py)?;
     let data = SceneData::new(s, success)?;
     let scenes = data.scenes()?;
     Ok(c.unit_scores(&scenes).into_pyarray(py))
@@ -316,7 +176,7 @@ fn calibrate(
     success: &Bound<'_, PyAny>,
     alpha: f64,
 ) -> PyResult<Calibration> {
-    let c = calibrator(protocol, seed)?;
+    let c = protocol.calibrator(seed).map_err(to_py)?;
     let data = SceneData::new(s, success)?;
     let inner = py
         .detach(|| {
@@ -488,13 +348,13 @@ impl Filter {
     /// "order-statistic", "full-set" or "empty-set".
     #[getter]
     fn regime(&self) -> &'static str {
-        regime_name(self.inner.regime)
+        self.inner.regime.as_str()
     }
 
     /// "singleton" or "above-threshold".
     #[getter]
     fn rule(&self) -> &'static str {
-        rule_name(self.inner.rule)
+        self.inner.rule.as_str()
     }
 
     /// The prediction set C(s) as a frozenset of labels.
@@ -511,9 +371,7 @@ impl Filter {
     /// Pass/fail for each candidate (any shape), as a bool array (flattened).
     fn accept_mask<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         let (_, s) = floats(s, "s")?;
-        conformal::check_probabilities(&s).map_err(to_py)?;
-        let mask: Vec<bool> = s.iter().map(|&v| self.inner.accepts_unchecked(v)).collect();
-        Ok(mask.into_pyarray(py))
+        Ok(self.inner.accept_mask(&s).map_err(to_py)?.into_pyarray(py))
     }
 
     /// Indices of the candidates that pass (empty: abstain).
@@ -533,8 +391,8 @@ impl Filter {
             "Filter(alpha_t={}, q_hat={}, regime={:?}, rule={:?})",
             self.inner.alpha_t,
             self.inner.q_hat,
-            regime_name(self.inner.regime),
-            rule_name(self.inner.rule)
+            self.inner.regime.as_str(),
+            self.inner.rule.as_str()
         )
     }
 }
@@ -544,7 +402,7 @@ fn step_dict<'py>(py: Python<'py>, s: &AciStep) -> PyResult<Bound<'py, PyDict>> 
     d.set_item("t", s.t)?;
     d.set_item("alpha_t", s.alpha_t)?;
     d.set_item("q_hat", s.q_hat)?;
-    d.set_item("regime", regime_name(s.regime))?;
+    d.set_item("regime", s.regime.as_str())?;
     d.set_item("err", s.err)?;
     d.set_item("alpha_next_unprojected", s.alpha_next_unprojected)?;
     d.set_item("alpha_next", s.alpha_next)?;
@@ -706,23 +564,7 @@ pub fn register(parent: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(worst_window_coverage, &m)?)?;
     m.add_function(wrap_pyfunction!(segment_coverage, &m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, &m)?)?;
-    m.add("ConformalError", py.get_type::<ConformalError>())?;
-    m.add("NonFiniteScoreError", py.get_type::<NonFiniteScoreError>())?;
-    m.add("ScoreOutOfRangeError", py.get_type::<ScoreOutOfRangeError>())?;
-    m.add("InvalidLabelError", py.get_type::<InvalidLabelError>())?;
-    m.add("InvalidAlphaError", py.get_type::<InvalidAlphaError>())?;
-    m.add("InvalidLevelError", py.get_type::<InvalidLevelError>())?;
-    m.add("InvalidGammaError", py.get_type::<InvalidGammaError>())?;
-    m.add("InvalidProjectionError", py.get_type::<InvalidProjectionError>())?;
-    m.add("EmptyCalibrationError", py.get_type::<EmptyCalibrationError>())?;
-    m.add("EmptyInputError", py.get_type::<EmptyInputError>())?;
-    m.add("CalibrationTooSmallError", py.get_type::<CalibrationTooSmallError>())?;
-    m.add("ShapeMismatchError", py.get_type::<ShapeMismatchError>())?;
-    m.add("InvalidWindowError", py.get_type::<InvalidWindowError>())?;
-    m.add("InadmissibleScoreError", py.get_type::<InadmissibleScoreError>())?;
-    m.add("CalibrationIoError", py.get_type::<CalibrationIoError>())?;
-    m.add("CalibrationJsonError", py.get_type::<CalibrationJsonError>())?;
-    m.add("CalibrationFieldError", py.get_type::<CalibrationFieldError>())?;
+    surface::register(&m)?;
     parent.add_submodule(&m)?;
     Ok(())
 }

@@ -6,54 +6,12 @@
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn};
 use outcome_head::tta::{Gaussian, HeadProbe, TtaConfig, objective_grad};
-use outcome_head::{Acquisition as RsAcquisition, Error, Head as RsHead, LogLik, Outcome};
-use pyo3::create_exception;
+use outcome_head::{Acquisition as RsAcquisition, Head as RsHead, LogLik, Outcome};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
-create_exception!(
-    outcome_bottleneck,
-    HeadError,
-    crate::OutcomeBottleneckError,
-    "Base class of every outcome-head error."
-);
-create_exception!(outcome_bottleneck, BundleIoError, HeadError, "A bundle file could not be read.");
-create_exception!(outcome_bottleneck, BundleJsonError, HeadError, "A bundle JSON file is invalid.");
-create_exception!(outcome_bottleneck, SchemaVersionError, HeadError, "head.json has an unknown schema_version.");
-create_exception!(outcome_bottleneck, InvalidFieldError, HeadError, "A head.json field holds an unusable value.");
-create_exception!(outcome_bottleneck, SafetensorsError, HeadError, "head.safetensors is truncated or malformed.");
-create_exception!(outcome_bottleneck, MissingTensorError, HeadError, "A tensor the head needs is absent.");
-create_exception!(outcome_bottleneck, UnexpectedTensorError, HeadError, "head.safetensors holds an unknown tensor.");
-create_exception!(outcome_bottleneck, ShapeMismatchError, HeadError, "A tensor has the wrong shape.");
-create_exception!(outcome_bottleneck, DtypeMismatchError, HeadError, "A tensor is not float32.");
-create_exception!(outcome_bottleneck, NonFiniteWeightError, HeadError, "A weight is NaN or infinite.");
-create_exception!(outcome_bottleneck, HashMismatchError, HeadError, "A file differs from its manifest.json hash.");
-create_exception!(outcome_bottleneck, InputShapeError, HeadError, "An input array has the wrong shape.");
-create_exception!(outcome_bottleneck, InvalidArgumentError, HeadError, "A scalar argument is out of range.");
-create_exception!(outcome_bottleneck, NonFiniteInputError, HeadError, "An input array holds NaN or infinity.");
-create_exception!(outcome_bottleneck, ProbeDivergedError, HeadError, "A probe update left the finite range.");
-
-/// Maps each `outcome_head::Error` variant to its exception class.
-fn to_py(e: Error) -> PyErr {
-    let msg = e.to_string();
-    match e {
-        Error::Io { .. } => BundleIoError::new_err(msg),
-        Error::Json { .. } => BundleJsonError::new_err(msg),
-        Error::SchemaVersion { .. } => SchemaVersionError::new_err(msg),
-        Error::InvalidField { .. } => InvalidFieldError::new_err(msg),
-        Error::Safetensors { .. } => SafetensorsError::new_err(msg),
-        Error::MissingTensor { .. } => MissingTensorError::new_err(msg),
-        Error::UnexpectedTensor { .. } => UnexpectedTensorError::new_err(msg),
-        Error::ShapeMismatch { .. } => ShapeMismatchError::new_err(msg),
-        Error::DtypeMismatch { .. } => DtypeMismatchError::new_err(msg),
-        Error::NonFiniteWeight { .. } => NonFiniteWeightError::new_err(msg),
-        Error::HashMismatch { .. } => HashMismatchError::new_err(msg),
-        Error::InputShape { .. } => InputShapeError::new_err(msg),
-        Error::InvalidArgument { .. } => InvalidArgumentError::new_err(msg),
-        Error::NonFiniteInput { .. } => NonFiniteInputError::new_err(msg),
-        Error::ProbeDiverged { .. } => ProbeDivergedError::new_err(msg),
-    }
-}
+use crate::convert::type_name;
+use crate::surface::head::{self as surface, InputShapeError, to_py};
 
 /// A float32 numpy array handed back to Python.
 type F32Out<'py> = Bound<'py, PyArrayDyn<f32>>;
@@ -73,11 +31,10 @@ fn f32_array(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<F32Array> {
         let v = a.as_array();
         return Ok(F32Array { shape: v.shape().to_vec(), data: v.iter().map(|&x| x as f32).collect() });
     }
-    let dtype = match obj.getattr("dtype").and_then(|d| d.str()) {
-        Ok(d) => format!("dtype {d}"),
-        Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "unknown".into()),
-    };
-    Err(PyTypeError::new_err(format!("{name} must be a float32 (or float64, converted) numpy array, got {dtype}")))
+    Err(PyTypeError::new_err(format!(
+        "{name} must be a float32 (or float64, converted) numpy array, got {}",
+        type_name(obj)
+    )))
 }
 
 fn shape_err(name: &str, expected: &str, found: &[usize]) -> PyErr {
@@ -394,11 +351,16 @@ fn log_lik<'py>(
             return Err(shape_err(name, &format!("{lead:?}"), s));
         }
     }
-    let mut out = Vec::with_capacity(margin.data.len() * 3);
-    for (i, (row, y)) in outputs.data.chunks_exact(6).zip(success.iter()).enumerate() {
-        let ll = LogLik::of(row, Outcome { success: *y, margin: margin.data[i], slip: slip.data[i] });
-        out.extend([ll.success, ll.margin, ll.slip]);
-    }
+    let outcomes: Vec<Outcome> = success
+        .iter()
+        .zip(margin.data.iter().zip(&slip.data))
+        .map(|(&success, (&margin, &slip))| Outcome { success, margin, slip })
+        .collect();
+    let out: Vec<f64> = LogLik::of_rows(&outputs.data, &outcomes)
+        .map_err(to_py)?
+        .iter()
+        .flat_map(|l| [l.success, l.margin, l.slip])
+        .collect();
     let mut shape = lead.to_vec();
     shape.push(3);
     let arr = ArrayD::from_shape_vec(IxDyn(&shape), out).map_err(|e| PyValueError::new_err(e.to_string()))?;
@@ -426,7 +388,6 @@ fn fma_peak_gflops(py: Python<'_>) -> Option<(f64, usize)> {
 
 /// Adds the head classes, functions and exceptions to the native module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    let py = m.py();
     m.add_class::<Head>()?;
     m.add_class::<Acquisition>()?;
     m.add_class::<Mixture>()?;
@@ -435,21 +396,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(d_marg, m)?)?;
     m.add_function(wrap_pyfunction!(d_post, m)?)?;
     m.add_function(wrap_pyfunction!(fma_peak_gflops, m)?)?;
-    m.add("HeadError", py.get_type::<HeadError>())?;
-    m.add("BundleIoError", py.get_type::<BundleIoError>())?;
-    m.add("BundleJsonError", py.get_type::<BundleJsonError>())?;
-    m.add("SchemaVersionError", py.get_type::<SchemaVersionError>())?;
-    m.add("InvalidFieldError", py.get_type::<InvalidFieldError>())?;
-    m.add("SafetensorsError", py.get_type::<SafetensorsError>())?;
-    m.add("MissingTensorError", py.get_type::<MissingTensorError>())?;
-    m.add("UnexpectedTensorError", py.get_type::<UnexpectedTensorError>())?;
-    m.add("ShapeMismatchError", py.get_type::<ShapeMismatchError>())?;
-    m.add("DtypeMismatchError", py.get_type::<DtypeMismatchError>())?;
-    m.add("NonFiniteWeightError", py.get_type::<NonFiniteWeightError>())?;
-    m.add("HashMismatchError", py.get_type::<HashMismatchError>())?;
-    m.add("InputShapeError", py.get_type::<InputShapeError>())?;
-    m.add("InvalidArgumentError", py.get_type::<InvalidArgumentError>())?;
-    m.add("NonFiniteInputError", py.get_type::<NonFiniteInputError>())?;
-    m.add("ProbeDivergedError", py.get_type::<ProbeDivergedError>())?;
+    surface::register(m)?;
     Ok(())
 }

@@ -2,123 +2,32 @@
 //! and re-exported by `outcome_bottleneck.wrench`.
 //!
 //! Only conversions live here: float64/float32 numpy arrays in, float64 numpy
-//! arrays out (batched), and one exception class per `wrench::Error` variant,
-//! all subclasses of `WrenchError` (itself a `ValueError`). A Python callable
+//! arrays out (batched), and errors through `to_py`: one exception class per
+//! `wrench::Error` variant, all subclasses of `WrenchError` (itself a
+//! `ValueError`), generated from `surface.toml` into `surface.rs`. A Python callable
 //! can serve as the probe map of the identifiability functions; it then runs
 //! through the one Rust implementation of `J_N`, rank and kernel.
 
 use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArrayMethods};
-use pyo3::create_exception;
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use wrench::ident::{ANALYTIC_OUTPUTS_PER_PROBE, DEFAULT_RANK_TOLERANCE, DEFAULT_RELATIVE_STEP};
 use wrench::{
     ACTION_DIM, AnalyticProbeMap as RsProbe, Error, GraspAction, GraspContacts, GraspEvaluation, GripperConfig,
-    Jacobian, JacobianOptions, ObbMethod, ObjectState, ProbeMap, STATE_DIM,
+    Jacobian, JacobianOptions, ObbFit, ObjectState, ProbeMap, STATE_DIM,
 };
 
 use crate::convert::floats;
 
-create_exception!(
-    outcome_bottleneck.wrench,
-    WrenchError,
-    crate::OutcomeBottleneckError,
-    "Base class of every wrench error."
-);
-create_exception!(
-    outcome_bottleneck.wrench,
-    NonFiniteStateError,
-    WrenchError,
-    "A state coordinate is NaN or infinite."
-);
-create_exception!(
-    outcome_bottleneck.wrench,
-    NonFiniteActionError,
-    WrenchError,
-    "An action coordinate is NaN or infinite."
-);
-create_exception!(
-    outcome_bottleneck.wrench,
-    NonPositiveExtentError,
-    WrenchError,
-    "A box half-extent is not positive and finite."
-);
-create_exception!(
-    outcome_bottleneck.wrench,
-    NonPositiveFrictionError,
-    WrenchError,
-    "The friction coefficient is not positive and finite."
-);
-create_exception!(outcome_bottleneck.wrench, NonPositiveMassError, WrenchError, "The mass is not positive and finite.");
-create_exception!(outcome_bottleneck.wrench, NegativeWidthError, WrenchError, "The gripper opening is negative.");
-create_exception!(
-    outcome_bottleneck.wrench,
-    WidthAboveMaximumError,
-    WrenchError,
-    "The gripper opening exceeds the maximum opening."
-);
-create_exception!(outcome_bottleneck.wrench, EmptyPointSetError, WrenchError, "A bounding box was asked of no points.");
-create_exception!(
-    outcome_bottleneck.wrench,
-    NonFinitePointError,
-    WrenchError,
-    "A point of the point set is NaN or infinite."
-);
-create_exception!(outcome_bottleneck.wrench, ShapeMismatchError, WrenchError, "Array lengths or shapes do not agree.");
-create_exception!(outcome_bottleneck.wrench, ConfigReadError, WrenchError, "The gripper config file cannot be read.");
-create_exception!(
-    outcome_bottleneck.wrench,
-    InvalidConfigError,
-    WrenchError,
-    "A gripper config field is missing, mistyped or out of range."
-);
-create_exception!(
-    outcome_bottleneck.wrench,
-    InvalidOptionError,
-    WrenchError,
-    "A step or tolerance is not positive and finite."
-);
-create_exception!(
-    outcome_bottleneck.wrench,
-    NonFiniteProbeOutputError,
-    WrenchError,
-    "A probe map returned a NaN or infinite value."
-);
-create_exception!(outcome_bottleneck.wrench, ProbeMapFailedError, WrenchError, "A probe map failed.");
-
-/// Maps each `wrench::Error` variant to its exception class.
-fn to_py(e: Error) -> PyErr {
-    let msg = e.to_string();
-    match e {
-        Error::NonFiniteState { .. } => NonFiniteStateError::new_err(msg),
-        Error::NonFiniteAction { .. } => NonFiniteActionError::new_err(msg),
-        Error::NonPositiveExtent { .. } => NonPositiveExtentError::new_err(msg),
-        Error::NonPositiveFriction { .. } => NonPositiveFrictionError::new_err(msg),
-        Error::NonPositiveMass { .. } => NonPositiveMassError::new_err(msg),
-        Error::NegativeWidth { .. } => NegativeWidthError::new_err(msg),
-        Error::WidthAboveMaximum { .. } => WidthAboveMaximumError::new_err(msg),
-        Error::EmptyPointSet => EmptyPointSetError::new_err(msg),
-        Error::NonFinitePoint { .. } => NonFinitePointError::new_err(msg),
-        Error::ShapeMismatch { .. } => ShapeMismatchError::new_err(msg),
-        Error::ConfigRead { .. } => ConfigReadError::new_err(msg),
-        Error::InvalidConfig { .. } => InvalidConfigError::new_err(msg),
-        Error::InvalidOption { .. } => InvalidOptionError::new_err(msg),
-        Error::NonFiniteProbeOutput { .. } => NonFiniteProbeOutputError::new_err(msg),
-        Error::ProbeMapFailed { .. } => ProbeMapFailedError::new_err(msg),
-    }
-}
+// The Python signatures spell their defaults as literals (a constant would read `...` in
+// `inspect.signature` and the stubs); they are the crate's, checked at compile time.
+const _: () = assert!(DEFAULT_RELATIVE_STEP == 1e-6 && DEFAULT_RANK_TOLERANCE == 1e-6);
+use crate::surface::wrench::{self as surface, ShapeMismatchError, to_py};
 
 fn shape_err(what: &str, shape: &[usize]) -> PyErr {
     ShapeMismatchError::new_err(format!("{what}: got shape {shape:?}"))
-}
-
-fn method_name(m: ObbMethod) -> &'static str {
-    match m {
-        ObbMethod::ParryPca => "parry_pca",
-        ObbMethod::RefinedPca => "refined_pca",
-    }
 }
 
 /// The parallel-jaw gripper of `configs/gripper.toml`.
@@ -164,21 +73,7 @@ impl Gripper {
     /// A copy with one or more patch settings replaced.
     #[pyo3(signature = (patch_rows=None, patch_cols=None))]
     fn with_patch(&self, patch_rows: Option<usize>, patch_cols: Option<usize>) -> PyResult<Self> {
-        let mut g = self.inner.clone();
-        for (v, field) in [(patch_rows, "contact.patch_rows"), (patch_cols, "contact.patch_cols")] {
-            if let Some(n) = v
-                && (n == 0 || n > wrench::gripper::MAX_PATCH_SIDE)
-            {
-                return Err(to_py(Error::InvalidConfig {
-                    file: "<with_patch>".into(),
-                    field: field.into(),
-                    reason: format!("expected 1..={}, got {n}", wrench::gripper::MAX_PATCH_SIDE),
-                }));
-            }
-        }
-        g.patch_rows = patch_rows.unwrap_or(g.patch_rows);
-        g.patch_cols = patch_cols.unwrap_or(g.patch_cols);
-        Ok(Self { inner: g })
+        Ok(Self { inner: self.inner.with_patch(patch_rows, patch_cols).map_err(to_py)? })
     }
 
     fn __repr__(&self) -> String {
@@ -196,13 +91,7 @@ fn fit_obb<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, method: &str) -> Py
         return Err(shape_err("points must be (N, 3)", &shape));
     }
     let pts: Vec<[f64; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    let obb = match method {
-        "best" => wrench::fit_obb(&pts),
-        "pca" => wrench::fit_obb_pca(&pts),
-        "refined" => wrench::fit_obb_refined(&pts),
-        other => return Err(PyValueError::new_err(format!("unknown method {other:?}"))),
-    }
-    .map_err(to_py)?;
+    let obb = method.parse::<ObbFit>().and_then(|f| f.fit(&pts)).map_err(to_py)?;
     let m = obb.rotation_matrix();
     let d = PyDict::new(py);
     d.set_item("center", Array1::from(obb.center_m().to_vec()).into_pyarray(py))?;
@@ -210,7 +99,7 @@ fn fit_obb<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, method: &str) -> Py
     d.set_item("axis_angle", Array1::from(obb.axis_angle().to_vec()).into_pyarray(py))?;
     d.set_item("half_extents", Array1::from(obb.half_extents_m.to_vec()).into_pyarray(py))?;
     d.set_item("volume", obb.volume())?;
-    d.set_item("method", method_name(obb.method))?;
+    d.set_item("method", obb.method.as_str())?;
     Ok(d)
 }
 
@@ -320,7 +209,7 @@ fn contacts<'py>(
     d.set_item("tangents_u", arr(&|c| c.tangent_u_world).into_pyarray(py))?;
     d.set_item("tangents_v", arr(&|c| c.tangent_v_world).into_pyarray(py))?;
     d.set_item("weights", Array1::from_iter(cs.iter().map(|c| c.weight)).into_pyarray(py))?;
-    d.set_item("jaw", Array1::from_iter(cs.iter().map(|c| u8::from(c.jaw == wrench::Jaw::Positive))).into_pyarray(py))?;
+    d.set_item("jaw", Array1::from_iter(cs.iter().map(|c| c.jaw.index())).into_pyarray(py))?;
     Ok(d)
 }
 
@@ -477,7 +366,7 @@ fn jacobian_array<'py>(py: Python<'py>, j: &Jacobian) -> Bound<'py, numpy::PyArr
 /// `J_N(x)` of a probe map (an `AnalyticProbeMap` or any callable) by
 /// central differences with step `relative_step * max(1, |x_i|)`: (m, n).
 #[pyfunction]
-#[pyo3(signature = (probe_map, x, relative_step=DEFAULT_RELATIVE_STEP))]
+#[pyo3(signature = (probe_map, x, relative_step=1e-6))]
 fn jacobian<'py>(
     py: Python<'py>,
     probe_map: &Bound<'py, PyAny>,
@@ -506,7 +395,7 @@ fn rank_dict<'py>(py: Python<'py>, rk: &wrench::RankKernel, n: usize) -> PyResul
 /// Rank of `j` (m, n) at `relative_tolerance * sigma_max` and an orthonormal
 /// kernel basis: dict `singular_values`, `rank`, `threshold`, `kernel` (n, k).
 #[pyfunction]
-#[pyo3(signature = (j, relative_tolerance=DEFAULT_RANK_TOLERANCE))]
+#[pyo3(signature = (j, relative_tolerance=1e-6))]
 fn rank_kernel<'py>(py: Python<'py>, j: &Bound<'py, PyAny>, relative_tolerance: f64) -> PyResult<Bound<'py, PyDict>> {
     let (shape, v) = floats(j, "j")?;
     if shape.len() != 2 {
@@ -520,7 +409,7 @@ fn rank_kernel<'py>(py: Python<'py>, j: &Bound<'py, PyAny>, relative_tolerance: 
 /// `J_N(x)`, its rank and kernel in one call: the dict of `rank_kernel`
 /// plus `jacobian`.
 #[pyfunction]
-#[pyo3(signature = (probe_map, x, relative_step=DEFAULT_RELATIVE_STEP, relative_tolerance=DEFAULT_RANK_TOLERANCE))]
+#[pyo3(signature = (probe_map, x, relative_step=1e-6, relative_tolerance=1e-6))]
 fn identifiability<'py>(
     py: Python<'py>,
     probe_map: &Bound<'py, PyAny>,
@@ -556,11 +445,6 @@ fn principal_angles<'py>(
         Ok((0..k).map(|j| (0..n).map(|i| v[i * k + j]).collect()).collect())
     };
     let (ca, cb) = (cols(a, "a")?, cols(b, "b")?);
-    if let (Some(x), Some(y)) = (ca.first(), cb.first())
-        && x.len() != y.len()
-    {
-        return Err(to_py(Error::ShapeMismatch { what: "rows of a and b", expected: x.len(), found: y.len() }));
-    }
     let ang = wrench::principal_angles(&ca, &cb).map_err(to_py)?;
     Ok(Array1::from(ang).into_pyarray(py))
 }
@@ -584,27 +468,12 @@ pub fn register(parent: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("STATE_DIM", STATE_DIM)?;
     m.add("ACTION_DIM", ACTION_DIM)?;
     m.add("N_DIRECTIONS", wrench::quality::N_DIRECTIONS)?;
-    m.add("WrenchError", py.get_type::<WrenchError>())?;
-    macro_rules! exc {
-        ($($t:ident),*) => { $( m.add(stringify!($t), py.get_type::<$t>())?; )* };
+    let miss_codes = PyDict::new(py);
+    for (code, name) in wrench::MISS_CODE_NAMES.iter().enumerate() {
+        miss_codes.set_item(code, *name)?;
     }
-    exc!(
-        NonFiniteStateError,
-        NonFiniteActionError,
-        NonPositiveExtentError,
-        NonPositiveFrictionError,
-        NonPositiveMassError,
-        NegativeWidthError,
-        WidthAboveMaximumError,
-        EmptyPointSetError,
-        NonFinitePointError,
-        ShapeMismatchError,
-        ConfigReadError,
-        InvalidConfigError,
-        InvalidOptionError,
-        NonFiniteProbeOutputError,
-        ProbeMapFailedError
-    );
+    m.add("MISS_CODES", miss_codes)?;
+    surface::register(&m)?;
     parent.add_submodule(&m)?;
     Ok(())
 }

@@ -362,7 +362,7 @@ def test_calibration_json_round_trip(tmp_path: Path) -> None:
 
 def test_exception_hierarchy() -> None:
     names = [n for n in cf.__all__ if n.endswith("Error") and n != "ConformalError"]
-    assert len(names) == 16
+    assert len(names) == 18  # 16, + UnknownProtocolError and MissingSeedError (issue 17)
     for name in names:
         cls = getattr(cf, name)
         assert issubclass(cls, cf.ConformalError) and issubclass(cls, ValueError)

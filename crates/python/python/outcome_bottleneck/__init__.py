@@ -14,11 +14,14 @@ exception class here. Every exception derives from :class:`OutcomeBottleneckErro
 :class:`outcome_bottleneck.wrench.WrenchError`.
 """
 
+# BEGIN gen_surface reexports (generated from crates/python/surface.toml: do not edit)
 from outcome_bottleneck._native import (
     Acquisition,
     BundleIoError,
     BundleJsonError,
     DtypeMismatchError,
+    GripperError,
+    GripperOutOfRangeError,
     HashMismatchError,
     Head,
     HeadError,
@@ -47,6 +50,8 @@ __all__ = [
     "BundleIoError",
     "BundleJsonError",
     "DtypeMismatchError",
+    "GripperError",
+    "GripperOutOfRangeError",
     "HashMismatchError",
     "Head",
     "HeadError",
@@ -69,3 +74,4 @@ __all__ = [
     "log_lik",
     "sample_latents",
 ]
+# END gen_surface reexports

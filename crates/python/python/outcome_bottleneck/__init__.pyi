@@ -1,29 +1,74 @@
 from os import PathLike
+from typing import final
 
 import numpy as np
 import numpy.typing as npt
 
-class OutcomeBottleneckError(ValueError): ...
-class HeadError(OutcomeBottleneckError): ...
-class BundleIoError(HeadError): ...
-class BundleJsonError(HeadError): ...
-class SchemaVersionError(HeadError): ...
-class InvalidFieldError(HeadError): ...
-class SafetensorsError(HeadError): ...
-class MissingTensorError(HeadError): ...
-class UnexpectedTensorError(HeadError): ...
-class ShapeMismatchError(HeadError): ...
-class DtypeMismatchError(HeadError): ...
-class NonFiniteWeightError(HeadError): ...
-class HashMismatchError(HeadError): ...
-class InputShapeError(HeadError): ...
-class InvalidArgumentError(HeadError): ...
-class NonFiniteInputError(HeadError): ...
-class ProbeDivergedError(HeadError): ...
+# BEGIN gen_surface exceptions (generated from crates/python/surface.toml: do not edit)
+class OutcomeBottleneckError(ValueError):
+    """Root of every outcome_bottleneck exception (a ValueError)."""
+
+class HeadError(OutcomeBottleneckError):
+    """Base class of every outcome-head error."""
+
+class BundleIoError(HeadError):
+    """A bundle file could not be read."""
+
+class BundleJsonError(HeadError):
+    """A bundle JSON file is invalid."""
+
+class SchemaVersionError(HeadError):
+    """head.json has an unknown schema_version."""
+
+class InvalidFieldError(HeadError):
+    """A head.json field holds an unusable value."""
+
+class SafetensorsError(HeadError):
+    """head.safetensors is truncated or malformed."""
+
+class MissingTensorError(HeadError):
+    """A tensor the head needs is absent."""
+
+class UnexpectedTensorError(HeadError):
+    """head.safetensors holds an unknown tensor."""
+
+class ShapeMismatchError(HeadError):
+    """A bundle tensor has the wrong shape (outcome_bottleneck.ShapeMismatchError, a HeadError; input
+    arrays raise InputShapeError)."""
+
+class DtypeMismatchError(HeadError):
+    """A tensor is not float32."""
+
+class NonFiniteWeightError(HeadError):
+    """A weight is NaN or infinite."""
+
+class HashMismatchError(HeadError):
+    """A file differs from its manifest.json hash."""
+
+class InputShapeError(HeadError):
+    """An input array has the wrong shape."""
+
+class InvalidArgumentError(HeadError):
+    """A scalar argument is out of range."""
+
+class NonFiniteInputError(HeadError):
+    """An input array holds NaN or infinity."""
+
+class GripperOutOfRangeError(HeadError):
+    """A gripper descriptor component lies outside the family the head was trained on."""
+
+class GripperError(HeadError):
+    """A gripper-conditioned head was used without its gripper, or a one-gripper head was given one."""
+
+class ProbeDivergedError(HeadError):
+    """A probe update left the finite range."""
+
+# END gen_surface exceptions
 
 _F32 = npt.NDArray[np.float32]
 _Float = npt.NDArray[np.float32] | npt.NDArray[np.float64]
 
+@final
 class Mixture:
     @property
     def z(self) -> _F32: ...
@@ -34,6 +79,7 @@ class Mixture:
     @property
     def v(self) -> _F32: ...
 
+@final
 class Head:
     @staticmethod
     def load(dir: str | PathLike[str]) -> Head: ...
@@ -76,6 +122,7 @@ class Head:
         stream: int = 0,
     ) -> tuple[_F32, _F32, list[float]]: ...
 
+@final
 class Acquisition:
     @staticmethod
     def load(dir: str | PathLike[str]) -> Acquisition: ...
@@ -98,4 +145,34 @@ def d_marg(log_p: list[float]) -> float: ...
 def d_post(log_p: list[float]) -> float: ...
 def fma_peak_gflops() -> tuple[float, int] | None: ...
 
-__all__: list[str]
+# BEGIN gen_surface all (generated from crates/python/surface.toml: do not edit)
+__all__ = [
+    "Acquisition",
+    "BundleIoError",
+    "BundleJsonError",
+    "DtypeMismatchError",
+    "GripperError",
+    "GripperOutOfRangeError",
+    "HashMismatchError",
+    "Head",
+    "HeadError",
+    "InputShapeError",
+    "InvalidArgumentError",
+    "InvalidFieldError",
+    "MissingTensorError",
+    "Mixture",
+    "NonFiniteInputError",
+    "NonFiniteWeightError",
+    "OutcomeBottleneckError",
+    "ProbeDivergedError",
+    "SafetensorsError",
+    "SchemaVersionError",
+    "ShapeMismatchError",
+    "UnexpectedTensorError",
+    "d_marg",
+    "d_post",
+    "fma_peak_gflops",
+    "log_lik",
+    "sample_latents",
+]
+# END gen_surface all

@@ -8,36 +8,38 @@ Rust. Each Rust error variant is one exception class below, all subclasses of
 
 from outcome_bottleneck._native import conformal as _native
 
-Calibration = _native.Calibration
-Filter = _native.Filter
+# BEGIN gen_surface reexports (generated from crates/python/surface.toml: do not edit)
 Aci = _native.Aci
-conformal_rank = _native.conformal_rank
-min_calibration_size = _native.min_calibration_size
-scores = _native.scores
-unit_scores = _native.unit_scores
-one_per_scene_choices = _native.one_per_scene_choices
-marginal_coverage = _native.marginal_coverage
-worst_window_coverage = _native.worst_window_coverage
-segment_coverage = _native.segment_coverage
-evaluate = _native.evaluate
-
-ConformalError = _native.ConformalError
-NonFiniteScoreError = _native.NonFiniteScoreError
-ScoreOutOfRangeError = _native.ScoreOutOfRangeError
-InvalidLabelError = _native.InvalidLabelError
-InvalidAlphaError = _native.InvalidAlphaError
-InvalidLevelError = _native.InvalidLevelError
-InvalidGammaError = _native.InvalidGammaError
-InvalidProjectionError = _native.InvalidProjectionError
-EmptyCalibrationError = _native.EmptyCalibrationError
-EmptyInputError = _native.EmptyInputError
-CalibrationTooSmallError = _native.CalibrationTooSmallError
-ShapeMismatchError = _native.ShapeMismatchError
-InvalidWindowError = _native.InvalidWindowError
-InadmissibleScoreError = _native.InadmissibleScoreError
+Calibration = _native.Calibration
+CalibrationFieldError = _native.CalibrationFieldError
 CalibrationIoError = _native.CalibrationIoError
 CalibrationJsonError = _native.CalibrationJsonError
-CalibrationFieldError = _native.CalibrationFieldError
+CalibrationTooSmallError = _native.CalibrationTooSmallError
+ConformalError = _native.ConformalError
+EmptyCalibrationError = _native.EmptyCalibrationError
+EmptyInputError = _native.EmptyInputError
+Filter = _native.Filter
+InadmissibleScoreError = _native.InadmissibleScoreError
+InvalidAlphaError = _native.InvalidAlphaError
+InvalidGammaError = _native.InvalidGammaError
+InvalidLabelError = _native.InvalidLabelError
+InvalidLevelError = _native.InvalidLevelError
+InvalidProjectionError = _native.InvalidProjectionError
+InvalidWindowError = _native.InvalidWindowError
+MissingSeedError = _native.MissingSeedError
+NonFiniteScoreError = _native.NonFiniteScoreError
+ScoreOutOfRangeError = _native.ScoreOutOfRangeError
+ShapeMismatchError = _native.ShapeMismatchError
+UnknownProtocolError = _native.UnknownProtocolError
+conformal_rank = _native.conformal_rank
+evaluate = _native.evaluate
+marginal_coverage = _native.marginal_coverage
+min_calibration_size = _native.min_calibration_size
+one_per_scene_choices = _native.one_per_scene_choices
+scores = _native.scores
+segment_coverage = _native.segment_coverage
+unit_scores = _native.unit_scores
+worst_window_coverage = _native.worst_window_coverage
 
 __all__ = [
     "Aci",
@@ -57,9 +59,11 @@ __all__ = [
     "InvalidLevelError",
     "InvalidProjectionError",
     "InvalidWindowError",
+    "MissingSeedError",
     "NonFiniteScoreError",
     "ScoreOutOfRangeError",
     "ShapeMismatchError",
+    "UnknownProtocolError",
     "conformal_rank",
     "evaluate",
     "marginal_coverage",
@@ -70,3 +74,4 @@ __all__ = [
     "unit_scores",
     "worst_window_coverage",
 ]
+# END gen_surface reexports

@@ -13,23 +13,66 @@ _Protocol = Literal["one-per-scene", "all-pairs", "selected-action"]
 _Regime = Literal["order-statistic", "full-set", "empty-set"]
 _Rule = Literal["singleton", "above-threshold"]
 
-class ConformalError(OutcomeBottleneckError): ...
-class NonFiniteScoreError(ConformalError): ...
-class ScoreOutOfRangeError(ConformalError): ...
-class InvalidLabelError(ConformalError): ...
-class InvalidAlphaError(ConformalError): ...
-class InvalidLevelError(ConformalError): ...
-class InvalidGammaError(ConformalError): ...
-class InvalidProjectionError(ConformalError): ...
-class EmptyCalibrationError(ConformalError): ...
-class EmptyInputError(ConformalError): ...
-class CalibrationTooSmallError(ConformalError): ...
-class ShapeMismatchError(ConformalError): ...
-class InvalidWindowError(ConformalError): ...
-class InadmissibleScoreError(ConformalError): ...
-class CalibrationIoError(ConformalError): ...
-class CalibrationJsonError(ConformalError): ...
-class CalibrationFieldError(ConformalError): ...
+# BEGIN gen_surface exceptions (generated from crates/python/surface.toml: do not edit)
+class ConformalError(OutcomeBottleneckError):
+    """Base class of every conformal error."""
+
+class NonFiniteScoreError(ConformalError):
+    """A predicted probability s is NaN or infinite."""
+
+class ScoreOutOfRangeError(ConformalError):
+    """A predicted probability s lies outside [0, 1]."""
+
+class InvalidLabelError(ConformalError):
+    """A success label is neither 0 nor 1."""
+
+class InvalidAlphaError(ConformalError):
+    """alpha is not inside (0, 1)."""
+
+class InvalidLevelError(ConformalError):
+    """An ACI level alpha_t is not finite."""
+
+class InvalidGammaError(ConformalError):
+    """The ACI step size gamma is not a finite number > 0."""
+
+class InvalidProjectionError(ConformalError):
+    """The ACI projection interval is not finite with lower < upper."""
+
+class EmptyCalibrationError(ConformalError):
+    """The calibration set is empty."""
+
+class EmptyInputError(ConformalError):
+    """A diagnostic was asked of an empty input."""
+
+class CalibrationTooSmallError(ConformalError):
+    """n < ceil(1/alpha - 1): refused rather than clamped."""
+
+class ShapeMismatchError(ConformalError):
+    """Array lengths or shapes of conformal inputs do not agree
+    (outcome_bottleneck.conformal.ShapeMismatchError, a ConformalError)."""
+
+class InvalidWindowError(ConformalError):
+    """A window or segment length is 0 or longer than the sequence."""
+
+class InadmissibleScoreError(ConformalError):
+    """A calibration score is not admissible for its protocol."""
+
+class CalibrationIoError(ConformalError):
+    """calibration.json could not be read or written."""
+
+class CalibrationJsonError(ConformalError):
+    """calibration.json is not JSON."""
+
+class CalibrationFieldError(ConformalError):
+    """A calibration.json field is missing, mistyped or inconsistent."""
+
+class UnknownProtocolError(ConformalError):
+    """A protocol name is not one-per-scene, all-pairs or selected-action."""
+
+class MissingSeedError(ConformalError):
+    """The one-per-scene protocol was asked for without a seed."""
+
+# END gen_surface exceptions
 
 class _AciStep(TypedDict):
     t: int
@@ -153,6 +196,7 @@ def worst_window_coverage(covered: _Bools, window: int) -> tuple[float, int]: ..
 def segment_coverage(covered: _Bools, segment_len: int) -> _SegmentCoverage: ...
 def evaluate(filter: Filter, s: _Float, success: _Labels) -> _FilterReport: ...
 
+# BEGIN gen_surface all (generated from crates/python/surface.toml: do not edit)
 __all__ = [
     "Aci",
     "Calibration",
@@ -171,9 +215,11 @@ __all__ = [
     "InvalidLevelError",
     "InvalidProjectionError",
     "InvalidWindowError",
+    "MissingSeedError",
     "NonFiniteScoreError",
     "ScoreOutOfRangeError",
     "ShapeMismatchError",
+    "UnknownProtocolError",
     "conformal_rank",
     "evaluate",
     "marginal_coverage",
@@ -184,3 +230,4 @@ __all__ = [
     "unit_scores",
     "worst_window_coverage",
 ]
+# END gen_surface all

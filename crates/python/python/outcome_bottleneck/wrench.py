@@ -8,11 +8,17 @@ miss codes), contacts and wrench sets of one grasp, the support-function
 epsilon, and :func:`jacobian` / :func:`rank_kernel` / :func:`identifiability`
 / :func:`principal_angles` over any probe map (an :class:`AnalyticProbeMap` or
 a Python callable). Every error is a subclass of :class:`WrenchError`.
+
+``MISS_CODES`` maps each ``miss`` code returned by :func:`evaluate`,
+:func:`contacts` and :func:`wrenches` to its name (0 is ``"contact"``); the
+crate owns both (``wrench::MISS_CODE_NAMES``, ``wrench::Miss::code``).
 """
 
 from outcome_bottleneck._native import wrench as _native
 
+# BEGIN gen_surface reexports (generated from crates/python/surface.toml: do not edit)
 ACTION_DIM = _native.ACTION_DIM
+MISS_CODES = _native.MISS_CODES
 N_DIRECTIONS = _native.N_DIRECTIONS
 STATE_DIM = _native.STATE_DIM
 AnalyticProbeMap = _native.AnalyticProbeMap
@@ -31,6 +37,7 @@ NonPositiveFrictionError = _native.NonPositiveFrictionError
 NonPositiveMassError = _native.NonPositiveMassError
 ProbeMapFailedError = _native.ProbeMapFailedError
 ShapeMismatchError = _native.ShapeMismatchError
+UnknownObbFitError = _native.UnknownObbFitError
 WidthAboveMaximumError = _native.WidthAboveMaximumError
 WrenchError = _native.WrenchError
 contacts = _native.contacts
@@ -43,16 +50,6 @@ jacobian = _native.jacobian
 principal_angles = _native.principal_angles
 rank_kernel = _native.rank_kernel
 wrenches = _native.wrenches
-
-MISS_CODES = {
-    0: "contact",
-    1: "no_contact_negative_jaw",
-    2: "no_contact_positive_jaw",
-    3: "pad_inside_object_negative_jaw",
-    4: "pad_inside_object_positive_jaw",
-    5: "palm_collision",
-}
-"""Meaning of the ``miss`` codes returned by :func:`evaluate`, :func:`contacts`, :func:`wrenches`."""
 
 __all__ = [
     "ACTION_DIM",
@@ -75,6 +72,7 @@ __all__ = [
     "NonPositiveMassError",
     "ProbeMapFailedError",
     "ShapeMismatchError",
+    "UnknownObbFitError",
     "WidthAboveMaximumError",
     "WrenchError",
     "contacts",
@@ -88,3 +86,4 @@ __all__ = [
     "rank_kernel",
     "wrenches",
 ]
+# END gen_surface reexports
