@@ -16,10 +16,33 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
 from obsim.objects import MATERIALS
 
 FOLD_NAMES = ("train", "val", "cal", "test")
 """The dataset folds of docs/dataset.md, in order (train/validation/calibration/test)."""
+
+GRIPPER_DESCRIPTOR = (
+    "max_opening_m",
+    "pad_width_m",
+    "pad_height_m",
+    "finger_depth_m",
+    "max_grip_force_n",
+    "pad_friction",
+)
+"""The gripper descriptor g (issue 19), in order: largest opening (m), pad width ``2
+pad_half_width_m`` (m), pad height ``2 pad_half_height_m`` (m), finger depth ``jaw_depth_m`` (m),
+grip-force bound (N), the pads' sliding friction coefficient (1). The contract shared with the
+head (``HeadConfig.gripper_names``) and the shards' ``gripper`` key (docs/dataset.md)."""
+GRIPPER_DESCRIPTOR_UNITS = ("m", "m", "m", "m", "N", "1")
+"""Units of :data:`GRIPPER_DESCRIPTOR`, component by component."""
+DEFAULT_PAD_FRICTION = 0.1
+"""The pads' sliding friction in the MJCF (:func:`obsim.gripper.gripper_mjcf`): a gripper file's
+``pad_friction`` (the wrench crate's format has no such key)."""
+GRIPPER_SAMPLING = ("cycle", "uniform")
+"""``[gripper_family] sampling``: member = global scene index mod K, or drawn per scene."""
 
 
 class ConfigError(ValueError):
@@ -129,6 +152,30 @@ class ProposalConfig:
 
 
 @dataclass(frozen=True)
+class GripperFamilyConfig:
+    """The optional ``[gripper_family]`` table: K grippers, member 0 the ``gripper`` file, members
+    1..K-1 drawn uniformly in the ranges (:func:`family_members`)."""
+
+    members: int
+    """K >= 2."""
+    seed: int
+    """Member k >= 1 is drawn from ``default_rng(SeedSequence([seed, 7, k]))``."""
+    sampling: str
+    """``cycle``: member = global scene index mod K; ``uniform``: drawn per scene from
+    ``default_rng(SeedSequence([dataset.seed, fold_index, scene_index, 19]))``."""
+    ranges: dict[str, tuple[float, float]]
+    """``[min, max]`` per :data:`GRIPPER_DESCRIPTOR` component, in that order."""
+
+    def lows(self) -> list[float]:
+        """The ranges' lower bounds in descriptor order."""
+        return [self.ranges[n][0] for n in GRIPPER_DESCRIPTOR]
+
+    def highs(self) -> list[float]:
+        """The ranges' upper bounds in descriptor order."""
+        return [self.ranges[n][1] for n in GRIPPER_DESCRIPTOR]
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The whole generator configuration."""
 
@@ -141,11 +188,19 @@ class SimConfig:
     """Path of the gripper TOML shared with the wrench crate (relative paths: to the repository root)."""
     source: str = ""
     """The file this configuration was read from (not part of the hash)."""
+    gripper_family: GripperFamilyConfig | None = None
+    """The optional ``[gripper_family]`` table; None: every scene uses the ``gripper`` file."""
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-dict form (written to the manifest)."""
+        """Plain-dict form (written to the manifest); without a family exactly what it was before
+        the table existed, so the configuration hash of such a corpus is unchanged."""
         out = dataclasses.asdict(self)
         out.pop("source")
+        if self.gripper_family is None:
+            out.pop("gripper_family")
+        else:
+            fam = out["gripper_family"]
+            fam["ranges"] = {k: list(v) for k, v in fam["ranges"].items()}
         return out
 
     def hash(self) -> str:
@@ -294,9 +349,11 @@ def load_config(path: str | Path) -> SimConfig:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{spath}: invalid TOML: {e}") from None
     allowed = {"dataset", "gripper", *_SECTIONS}
+    optional = {"gripper_family"}
     for key in raw:
-        if key not in allowed:
-            raise ConfigError(f"{spath}: unknown key '{key}' (known: {', '.join(sorted(allowed))})")
+        if key not in allowed | optional:
+            known = ", ".join(sorted(allowed | optional))
+            raise ConfigError(f"{spath}: unknown key '{key}' (known: {known})")
     for key in allowed:
         if key not in raw:
             raise ConfigError(f"{spath}: missing table or key '{key}'")
@@ -321,9 +378,56 @@ def load_config(path: str | Path) -> SimConfig:
     )
     sections = {name: _read_section(spath, name, raw[name], cls) for name, cls in _SECTIONS.items()}
     gripper = _check_number(spath, "gripper", raw["gripper"], str)
-    cfg = SimConfig(dataset=dataset, gripper_path=gripper, source=spath, **sections)
+    family = _read_family(spath, raw["gripper_family"]) if "gripper_family" in raw else None
+    cfg = SimConfig(dataset=dataset, gripper_path=gripper, source=spath, gripper_family=family, **sections)
     _validate(spath, cfg)
+    if family is not None:
+        _check_member_zero(spath, cfg, family)
     return cfg
+
+
+def _read_family(path: str, table: Any) -> GripperFamilyConfig:
+    """The ``[gripper_family]`` table: every key required, unknown keys refused, ranges checked."""
+    name = "gripper_family"
+    _check_table(path, name, table, ("members", "seed", "sampling", *GRIPPER_DESCRIPTOR))
+    members = _check_number(path, f"{name}.members", table["members"], int)
+    seed = _check_number(path, f"{name}.seed", table["seed"], int)
+    sampling = _check_number(path, f"{name}.sampling", table["sampling"], str)
+
+    def need(ok: bool, key: str, why: str) -> None:
+        if not ok:
+            raise ConfigError(f"{path}: invalid value of '{name}.{key}': {why}")
+
+    need(2 <= members <= 1000, "members", f"must be in [2, 1000], got {members}")
+    need(seed >= 0, "seed", "must be >= 0")
+    need(sampling in GRIPPER_SAMPLING, "sampling", f"must be 'cycle' or 'uniform', got {sampling!r}")
+    ranges: dict[str, tuple[float, float]] = {}
+    for comp in GRIPPER_DESCRIPTOR:
+        v = table[comp]
+        need(isinstance(v, list) and len(v) == 2, comp, f"must be [min, max], got {v!r}")
+        lo = _check_number(path, f"{name}.{comp}[0]", v[0], float)
+        hi = _check_number(path, f"{name}.{comp}[1]", v[1], float)
+        need(0 < lo <= hi, comp, f"need 0 < min <= max, got [{lo}, {hi}]")
+        ranges[comp] = (lo, hi)
+    need(
+        ranges["finger_depth_m"][0] >= ranges["pad_height_m"][1] / 2,
+        "finger_depth_m",
+        "its min must be at least half the largest pad_height_m (the wrench crate requires "
+        "jaw_depth_m >= pad_half_height_m)",
+    )
+    return GripperFamilyConfig(members=members, seed=seed, sampling=sampling, ranges=ranges)
+
+
+def _check_member_zero(path: str, cfg: SimConfig, family: GripperFamilyConfig) -> None:
+    """Member 0 is the ``gripper`` file: each of its descriptor values inside the family's range."""
+    g = load_gripper_geometry(resolve_gripper_path(cfg)).descriptor()
+    for comp, value in zip(GRIPPER_DESCRIPTOR, g, strict=True):
+        lo, hi = family.ranges[comp]
+        if not lo <= value <= hi:
+            raise ConfigError(
+                f"{path}: invalid value of 'gripper_family.{comp}': the gripper file {cfg.gripper_path} "
+                f"(member 0) has {comp} = {value:g}, outside [{lo:g}, {hi:g}]"
+            )
 
 
 def resolve_gripper_path(cfg: SimConfig) -> Path:
@@ -342,17 +446,53 @@ class GripperGeometry:
     jaw_depth_m: float
     finger_thickness_m: float
     max_grip_force_n: float
+    pad_friction: float = DEFAULT_PAD_FRICTION
+    """The pads' sliding friction coefficient (not in the wrench crate's file: the MJCF's pads)."""
+
+    def descriptor(self) -> npt.NDArray[np.float64]:
+        """The gripper descriptor g (:data:`GRIPPER_DESCRIPTOR`), float64 (6,)."""
+        return np.array(
+            [
+                self.max_opening_m,
+                2 * self.pad_half_width_m,
+                2 * self.pad_half_height_m,
+                self.jaw_depth_m,
+                self.max_grip_force_n,
+                self.pad_friction,
+            ],
+            dtype=np.float64,
+        )
+
+    @classmethod
+    def from_descriptor(cls, g: Any, base: GripperGeometry) -> GripperGeometry:
+        """The gripper of descriptor ``g`` (6 values, :data:`GRIPPER_DESCRIPTOR`), the fields g does
+        not hold (``finger_thickness_m``) from ``base``."""
+        v = [float(x) for x in np.asarray(g, dtype=np.float64).ravel()]
+        if len(v) != len(GRIPPER_DESCRIPTOR):
+            raise ValueError(f"a gripper descriptor has {len(GRIPPER_DESCRIPTOR)} values, got {len(v)}")
+        return cls(
+            max_opening_m=v[0],
+            pad_half_width_m=v[1] / 2,
+            pad_half_height_m=v[2] / 2,
+            jaw_depth_m=v[3],
+            finger_thickness_m=base.finger_thickness_m,
+            max_grip_force_n=v[4],
+            pad_friction=v[5],
+        )
 
 
-def load_gripper_geometry(path: str | Path) -> GripperGeometry:
+def load_gripper_geometry(path: str | Path, pad_friction: float = DEFAULT_PAD_FRICTION) -> GripperGeometry:
     """The finger geometry of the gripper file shared with the wrench crate, read by the crate's own
     parser (``outcome_bottleneck.wrench.Gripper.load``: every key required and checked, unknown
     tables and keys refused), so that the simulator and the analytic tier cannot read one file two
-    ways. A file the crate refuses raises :class:`ConfigError` with its message (file and field)."""
+    ways. A file the crate refuses raises :class:`ConfigError` with its message (file and field).
+    ``pad_friction``: the pads' friction (the crate's format has none; a family member's comes from
+    the corpus's ``gripper_family``, :mod:`obsim.family`)."""
     from outcome_bottleneck import wrench
 
     try:
         g = wrench.Gripper.load(Path(path)).to_dict()
     except wrench.WrenchError as e:
         raise ConfigError(str(e)) from None
-    return GripperGeometry(**{f.name: float(g[f.name]) for f in fields(GripperGeometry)})
+    names = [f.name for f in fields(GripperGeometry) if f.name != "pad_friction"]
+    return GripperGeometry(**{n: float(g[n]) for n in names}, pad_friction=float(pad_friction))

@@ -3,7 +3,8 @@
 One scene (:meth:`SceneGenerator.scene`) is a pure function of the
 configuration, the corpus and its seed ``SeedSequence([seed, fold_index,
 scene_index])``; its random draws come in a fixed order (object when sampled
-uniformly, physics, drop pose, candidates). MuJoCo runs single-threaded and
+uniformly, physics, drop pose, candidates; a gripper family's member comes from the
+global index or a stream of its own, :mod:`obsim.family`). MuJoCo runs single-threaded and
 every scene starts from ``mj_resetData`` with all sampled parameters written
 into the model, so a scene's arrays do not depend on which worker ran it or
 what it ran before. Shards are written by the parent process in scene order,
@@ -24,6 +25,7 @@ import math
 import multiprocessing
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -36,12 +38,13 @@ import numpy.typing as npt
 from obdata import dataset as obdata_dataset
 from obdata import jsonfloat
 from obdata.dataset import CORPUS_VERSION, sha256_file, write_npz
+from obsim import family as obsim_family
 from obsim.config import FOLD_NAMES, GripperGeometry, SimConfig, load_gripper_geometry, resolve_gripper_path
 from obsim.objects import ObjectSpec, load_corpus
 from obsim.physics import Physics, sample_physics
 from obsim.proposal import Admissible, admissible_from_box, sample_nu
 from obsim.rollout import GraspExecutor
-from obsim.scene import SceneModel, camera_intrinsics, camera_poses
+from obsim.scene import SceneModel, analytic_state, camera_intrinsics, camera_poses
 
 SCHEMA_VERSION = 1
 """Version of the shard file layout and manifest structure (docs/dataset.md)."""
@@ -69,6 +72,16 @@ SCENE_KEYS = (
     "grasp_family",
 )
 """Per-scene arrays of a shard, in file order (``cam_K`` and ``cam_T`` follow, once per shard)."""
+FAMILY_KEYS = ("gripper", "gripper_id")
+"""Per-scene arrays a corpus over a gripper family adds after :data:`SCENE_KEYS`: the scene's
+descriptor g (f32 (6,), :data:`obsim.config.GRIPPER_DESCRIPTOR`) and its member index (i16)."""
+GRIPPER_DIR = "grippers"
+"""A family's corpus folder holds each member's gripper file as ``grippers/member-K.toml``."""
+
+
+def scene_keys(cfg: SimConfig) -> tuple[str, ...]:
+    """The per-scene keys of a shard of this configuration."""
+    return SCENE_KEYS + (FAMILY_KEYS if cfg.gripper_family is not None else ())
 
 
 class GenerateError(RuntimeError):
@@ -138,28 +151,59 @@ class SettledScene:
     rng: np.random.Generator
     admissible: Admissible
     redraws: int
+    member: int = 0
+    """The scene's gripper-family member (0 without a family): the model's hand and the admissible
+    set are this member's (:attr:`SceneGenerator.members`)."""
 
 
 class SceneGenerator:
-    """Generates scenes of one corpus; caches one compiled :class:`SceneModel` per object."""
+    """Generates scenes of one corpus; caches one compiled :class:`SceneModel` per (object, member).
 
-    def __init__(self, corpus: str, cfg: SimConfig, specs: list[ObjectSpec] | None = None) -> None:
+    ``gripper_dir``: where a family's member files are written and read (``DIR/grippers`` of a
+    corpus; a temporary folder when None). Without a family the one member is the ``gripper`` file.
+    """
+
+    def __init__(
+        self,
+        corpus: str,
+        cfg: SimConfig,
+        specs: list[ObjectSpec] | None = None,
+        gripper_dir: str | Path | None = None,
+    ) -> None:
         from outcome_bottleneck import wrench
 
         self.corpus = corpus
         self.cfg = cfg
         self.specs = specs if specs is not None else load_corpus(corpus)
-        grip_path = resolve_gripper_path(cfg)
-        self.grip: GripperGeometry = load_gripper_geometry(grip_path)
-        self.wrench_gripper = wrench.Gripper.load(str(grip_path))
-        self._models: dict[int, tuple[SceneModel, GraspExecutor]] = {}
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        if cfg.gripper_family is None:
+            grip_path = resolve_gripper_path(cfg)
+            self.grip: GripperGeometry = load_gripper_geometry(grip_path)
+            self.wrench_gripper = wrench.Gripper.load(str(grip_path))
+            self.members: list[GripperGeometry] = [self.grip]
+            self.wrench_grippers: list[Any] = [self.wrench_gripper]
+            self.member_paths: list[Path] = [grip_path]
+        else:
+            if gripper_dir is None:
+                self._tmp = tempfile.TemporaryDirectory(prefix="obsim-grippers-")
+                gripper_dir = self._tmp.name
+            self.member_paths = obsim_family.write_member_files(cfg, gripper_dir)
+            loaded = [
+                obsim_family.load_member(cfg, p, g)
+                for p, g in zip(self.member_paths, obsim_family.family_members(cfg), strict=True)
+            ]
+            self.members = [g for g, _ in loaded]
+            self.wrench_grippers = [w for _, w in loaded]
+            self.grip, self.wrench_gripper = self.members[0], self.wrench_grippers[0]
+        self._models: dict[tuple[int, int], tuple[SceneModel, GraspExecutor]] = {}
 
-    def model(self, object_id: int) -> tuple[SceneModel, GraspExecutor]:
-        """The cached model and executor of an object."""
-        if object_id not in self._models:
-            sm = SceneModel(self.specs[object_id], self.cfg, self.grip)
-            self._models[object_id] = (sm, GraspExecutor(sm))
-        return self._models[object_id]
+    def model(self, object_id: int, member: int = 0) -> tuple[SceneModel, GraspExecutor]:
+        """The cached model and executor of an object with a family member's hand."""
+        key = (object_id, member)
+        if key not in self._models:
+            sm = SceneModel(self.specs[object_id], self.cfg, self.members[member])
+            self._models[key] = (sm, GraspExecutor(sm))
+        return self._models[key]
 
     def scene_rng(self, fold_index: int, scene_index: int) -> np.random.Generator:
         """The scene's generator: ``default_rng(SeedSequence([seed, fold_index, scene_index]))``."""
@@ -177,20 +221,27 @@ class SceneGenerator:
         rng = self.scene_rng(fold_index, scene_index)
         object_id = global_index % len(self.specs) if cfg.dataset.object_sampling == "cycle" else None
         where = f"scene {scene_index} of fold {FOLD_NAMES[fold_index]}"
-        return self.settle_stream(rng, object_id, where)
+        member = obsim_family.scene_member(cfg, fold_index, scene_index, global_index)
+        return self.settle_stream(rng, object_id, where, member)
 
     def settle_stream(
-        self, rng: np.random.Generator | np.random.SeedSequence, object_id: int | None, where: str = "scene"
+        self,
+        rng: np.random.Generator | np.random.SeedSequence,
+        object_id: int | None,
+        where: str = "scene",
+        member: int = 0,
     ) -> SettledScene:
         """:meth:`settle` on any generator (the closed loop's scene streams too): the object (drawn
         uniformly from ``rng`` when ``object_id`` is None), then physics and drop, redrawn as
-        :meth:`settle` describes."""
+        :meth:`settle` describes; the hand and the admissible set of family member ``member``
+        (drawn from no stream: :func:`obsim.family.scene_member` picks it for corpus scenes)."""
         cfg = self.cfg
         if isinstance(rng, np.random.SeedSequence):
             rng = np.random.default_rng(rng)
         if object_id is None:
             object_id = int(rng.integers(len(self.specs)))
-        sm, ex = self.model(object_id)
+        sm, ex = self.model(object_id, member)
+        grip = self.members[member]
         for redraws in range(cfg.scene.settle_max_redraws + 1):
             phys = sample_physics(cfg, sm.spec, rng)
             sm.set_physics(phys)
@@ -198,12 +249,15 @@ class SceneGenerator:
             if not ok:
                 continue
             state, box = sm.state(qpos, phys)
-            adm = admissible_from_box(box, self.grip, cfg.proposal)
+            adm = admissible_from_box(box, grip, cfg.proposal)
             if adm.families:
-                return SettledScene(object_id, sm, ex, phys, qpos, steps, state, box, rng, adm, redraws)
+                return SettledScene(
+                    object_id, sm, ex, phys, qpos, steps, state, box, rng, adm, redraws, member
+                )
+        gripper = f", gripper member {member}" if cfg.gripper_family is not None else ""
         raise GenerateError(
-            f"{where} (object '{sm.spec.name}'): no drop came to rest stably with a graspable box in "
-            f"{cfg.scene.settle_max_redraws + 1} draws"
+            f"{where} (object '{sm.spec.name}'{gripper}): no drop came to rest stably with a graspable "
+            f"box in {cfg.scene.settle_max_redraws + 1} draws"
         )
 
     def scene(self, fold_index: int, scene_index: int, global_index: int) -> dict[str, npt.NDArray[Any]]:
@@ -221,10 +275,13 @@ class SceneGenerator:
         actions, w = draws.actions, draws.weight
         family_kind = np.array([st.admissible.families[int(f)].kind == "side" for f in draws.family])
         results = [ex.rollout(qpos, a) for a in actions]
-        analytic = wrench.evaluate(state[None], actions[None], self.wrench_gripper)
+        grip = self.members[st.member]
+        analytic = wrench.evaluate(
+            analytic_state(state, grip, cfg)[None], actions[None], self.wrench_grippers[st.member]
+        )
         margin = np.nan_to_num(np.asarray(analytic["margin"][0], dtype=np.float64), nan=0.0)
         sm.park_gripper()
-        return {
+        out: dict[str, npt.NDArray[Any]] = {
             "rgb": rgb,
             "depth": depth.astype(np.float16),
             "state": state.astype(np.float32),
@@ -247,16 +304,23 @@ class SceneGenerator:
             "pads_closed_on_object": np.array([r.pads_closed_on_object for r in results], dtype=bool),
             "grasp_family": family_kind.astype(np.uint8),
         }
+        if cfg.gripper_family is not None:
+            out["gripper"] = grip.descriptor().astype(np.float32)
+            out["gripper_id"] = np.array(st.member, dtype=np.int16)
+        return out
 
     def close(self) -> None:
-        """Frees the renderers."""
+        """Frees the renderers (and a temporary folder of member files)."""
         for sm, _ in self._models.values():
             sm.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
 
 def assemble_shard(cfg: SimConfig, scenes: list[dict[str, npt.NDArray[Any]]]) -> dict[str, npt.NDArray[Any]]:
     """Stacks per-scene arrays into a shard and adds the camera arrays."""
-    out = {k: np.stack([s[k] for s in scenes]) for k in SCENE_KEYS}
+    out = {k: np.stack([s[k] for s in scenes]) for k in scene_keys(cfg)}
     out["cam_K"] = np.repeat(camera_intrinsics(cfg)[None], cfg.camera.count, axis=0).astype(np.float32)
     out["cam_T"] = np.stack(camera_poses(cfg)).astype(np.float32)
     return out
@@ -267,9 +331,9 @@ def assemble_shard(cfg: SimConfig, scenes: list[dict[str, npt.NDArray[Any]]]) ->
 _WORKER: SceneGenerator | None = None
 
 
-def _init_worker(corpus: str, cfg: SimConfig) -> None:
+def _init_worker(corpus: str, cfg: SimConfig, gripper_dir: str | None) -> None:
     global _WORKER
-    _WORKER = SceneGenerator(corpus, cfg)
+    _WORKER = SceneGenerator(corpus, cfg, gripper_dir=gripper_dir)
 
 
 def _run_scene(args: tuple[int, int, int]) -> dict[str, npt.NDArray[Any]]:
@@ -386,6 +450,14 @@ def write_manifest(out: Path, corpus: str, cfg: SimConfig, specs: list[ObjectSpe
         "candidates": cfg.proposal.candidates,
         "folds": folds,
     }
+    if cfg.gripper_family is not None:
+        paths = obsim_family.write_member_files(cfg, out / GRIPPER_DIR)
+        members = [
+            obsim_family.load_member(cfg, p, g)[0]
+            for p, g in zip(paths, obsim_family.family_members(cfg), strict=True)
+        ]
+        files = [f"{GRIPPER_DIR}/{p.name}" for p in paths]
+        manifest["gripper_family"] = obsim_family.manifest_entry(cfg, members, files)
     return obdata_dataset.write_manifest(out, manifest)
 
 
@@ -413,6 +485,10 @@ def generate(
     specs = load_corpus(corpus)
     out_dir = Path(out)
     _check_out_dir(out_dir, corpus, cfg)
+    gripper_dir: str | None = None
+    if cfg.gripper_family is not None:
+        gripper_dir = str(out_dir / GRIPPER_DIR)
+        obsim_family.write_member_files(cfg, gripper_dir)
     mine = [t for t in shard_tasks(cfg) if t.global_index % shard[1] == shard[0]]
     todo = [t for t in mine if not t.path(out_dir).exists()]
     n_scenes = sum(t.stop - t.start for t in todo)
@@ -420,12 +496,12 @@ def generate(
     t0 = time.perf_counter()
     if todo:
         if workers == 1:
-            gen = SceneGenerator(corpus, cfg, specs)
+            gen = SceneGenerator(corpus, cfg, specs, gripper_dir=gripper_dir)
             results: Iterator[dict[str, npt.NDArray[Any]]] = (gen.scene(*a) for a in _scene_args(todo))
             pool = None
         else:
             ctx = multiprocessing.get_context("spawn")
-            pool = ctx.Pool(workers, initializer=_init_worker, initargs=(corpus, cfg))
+            pool = ctx.Pool(workers, initializer=_init_worker, initargs=(corpus, cfg, gripper_dir))
             results = pool.imap(_run_scene, _scene_args(todo), chunksize=1)
         try:
             for t in todo:

@@ -19,6 +19,14 @@ the total grip force of both jaws). Pads are boxes
 behind each pad is set back 2 mm so that only the pads touch; the palm is a
 slab ``finger_thickness`` thick behind ``jaw_depth_m``. All gripper geoms are
 in geom group 2, which the sensor renders hide.
+
+Pad friction. Without ``pad_contact`` (a corpus of one gripper) the pads carry friction ``0.1
+0.005 0.0001`` at priority 0, below the object geoms' priority 1, so the object's friction governs
+every pad contact (the pads' own is never used). With ``pad_contact = (sliding, torsional,
+rolling)`` (a gripper family, :mod:`obsim.family`) the pads carry that friction at priority 1,
+the object's: MuJoCo then takes the element-wise maximum of the two geoms' friction, so a contact's
+sliding friction is ``max(object mu_f, pad friction)`` (and its torsional and rolling ones the same
+maximum times the scene's lengths, when ``pad_contact`` is built from them).
 """
 
 from __future__ import annotations
@@ -50,8 +58,16 @@ def _f(*v: float) -> str:
     return " ".join(f"{x:.6g}" for x in v)
 
 
-def gripper_mjcf(g: GripperGeometry, r: RolloutConfig) -> tuple[str, str]:
-    """Returns the (worldbody, actuator) MJCF fragments of the gripper."""
+def gripper_mjcf(
+    g: GripperGeometry, r: RolloutConfig, pad_contact: tuple[float, float, float] | None = None
+) -> tuple[str, str]:
+    """Returns the (worldbody, actuator) MJCF fragments of the gripper; ``pad_contact``: the
+    pads' (sliding, torsional, rolling) friction at the object's priority (module docstring)."""
+    if pad_contact is None:
+        pad_attr = 'friction="0.1 0.005 0.0001"'
+    else:
+        pad_attr = f'friction="{_f(*pad_contact)}" priority="1"'
+
     th, hw, hh, depth = g.finger_thickness_m, g.pad_half_width_m, g.pad_half_height_m, g.jaw_depth_m
     half_open = g.max_opening_m / 2
     grip = g.max_grip_force_n / 2
@@ -69,7 +85,7 @@ def gripper_mjcf(g: GripperGeometry, r: RolloutConfig) -> tuple[str, str]:
           <inertial pos="{_f(sign * th, 0, link_z)}" mass="{r.finger_mass_kg:.6g}"
                     diaginertia="1e-5 1e-5 1e-5"/>
           <geom name="pad_{name}" type="box" pos="{_f(sign * th / 2, 0, 0)}" size="{_f(th / 2, hw, hh)}"
-                group="2" rgba="0.2 0.2 0.2 1" friction="0.1 0.005 0.0001" condim="4"/>
+                group="2" rgba="0.2 0.2 0.2 1" {pad_attr} condim="4"/>
           <geom name="link_{name}" type="box" pos="{_f(sign * (th / 2 + 0.002), 0, link_z)}"
                 size="{_f(th / 2, hw, link_half_z)}" group="2" rgba="0.5 0.5 0.5 1"
                 friction="0.1 0.005 0.0001"/>

@@ -16,6 +16,10 @@ Tables (printed, and written to ``DIR/report/report.json``):
   simulator), and the Pearson correlation of the quasi-static slip estimate
   with the dynamic slip (grasps where the analytic tier found contacts).
 
+* per gripper (a corpus over a gripper family, manifest ``gripper_family``): per member its
+  descriptor g, scenes, candidates, executability rate, base success rate over the executable
+  candidates and the mean analytic margin over them.
+
 ``DIR/report/contact_sheet.png``: RGB and depth of every view of the first
 scenes of the first fold.
 """
@@ -142,6 +146,29 @@ def per_object_table(data: dict[str, npt.NDArray[Any]], names: list[str]) -> lis
     return rows
 
 
+def per_gripper_table(data: dict[str, npt.NDArray[Any]], members: list[list[float]]) -> list[dict[str, Any]]:
+    """Per family member: its descriptor, scenes, candidates, executability, success and mean
+    analytic margin of the executable candidates."""
+    rows = []
+    for k, g in enumerate(members):
+        sel = data["gripper_id"] == k
+        succ = data["success"][sel].astype(bool)
+        ex = data["executable"][sel].astype(bool)
+        margin = data["margin"][sel].astype(np.float64)
+        rows.append(
+            {
+                "member": k,
+                "gripper": [float(x) for x in g],
+                "scenes": int(sel.sum()),
+                "candidates": int(succ.size),
+                "executable_rate": float(ex.mean()) if ex.size else None,
+                "success_rate_executable": float(succ[ex].mean()) if ex.any() else None,
+                "mean_margin_executable": float(margin[ex].mean()) if ex.any() else None,
+            }
+        )
+    return rows
+
+
 def _fmt(v: Any) -> str:
     if v is None:
         return "-"
@@ -186,7 +213,8 @@ def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
     d = Path(directory)
     manifest = load_manifest(d)
     names = [o["name"] for o in manifest["objects"]]
-    keys = REPORT_KEYS
+    family = manifest.get("gripper_family")
+    keys = REPORT_KEYS + (("gripper_id", "margin") if family is not None else ())
     parts = [load_fold(d, f, keys) for f, info in manifest["folds"].items() if info["scenes"] > 0]
     data = {k: np.concatenate([p[k] for p in parts]) for k in keys}
     per_object = per_object_table(data, names)
@@ -204,6 +232,20 @@ def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
             f"{_fmt(r['success_rate']):>9}{_fmt(r['success_rate_executable']):>11}",
             file=stream,
         )
+    per_gripper = per_gripper_table(data, family["members"]) if family is not None else None
+    if per_gripper is not None and family is not None:
+        print("\nper-gripper base rates (g: " + ", ".join(family["names"]) + ")", file=stream)
+        print(
+            f"{'member':<8}{'g':<44}{'scenes':>7}{'cands':>7}{'exec':>8}{'succ|exec':>11}{'margin':>8}",
+            file=stream,
+        )
+        for r in per_gripper:
+            g = " ".join(f"{x:.4g}" for x in r["gripper"])
+            print(
+                f"{r['member']:<8}{g:<44}{r['scenes']:>7}{r['candidates']:>7}{_fmt(r['executable_rate']):>8}"
+                f"{_fmt(r['success_rate_executable']):>11}{_fmt(r['mean_margin_executable']):>8}",
+                file=stream,
+            )
     print("\nanalytic tier vs simulator (executable grasps)", file=stream)
     print(f"  {'':<30}{'here':>8}{'paper':>8}", file=stream)
     for k, v in table.items():
@@ -219,6 +261,8 @@ def report(directory: str | Path, out: Any = None) -> dict[str, Any]:
         "two_tier_paper": PAPER_TWO_TIER,
         "contact_sheet": str(sheet.relative_to(d)),
     }
+    if per_gripper is not None:
+        result["per_gripper"] = per_gripper
     (d / "report" / "report.json").write_text(jsonfloat.dumps(result, indent=1) + "\n")
     print(f"\ncontact sheet: {sheet}", file=stream)
     return result

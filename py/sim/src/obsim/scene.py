@@ -76,6 +76,39 @@ def camera_intrinsics(cfg: SimConfig) -> FloatArray:
     return np.array([[fy, 0.0, c.width / 2], [0.0, fy, c.height / 2], [0.0, 0.0, 1.0]])
 
 
+STATE_LOG_FRICTION = 9
+"""Index of ``log mu_f`` in the 14-D state ``(t, r, log e, log mu_f, log m, c)``."""
+
+
+def pad_contact(grip: GripperGeometry, cfg: SimConfig) -> tuple[float, float, float] | None:
+    """The pads' MJCF friction of a gripper family's corpus, ``pad_friction x (1,
+    torsional_length_m, rolling_length_m)`` at the object's priority, so that every pad contact has
+    friction ``max(object mu_f, pad_friction)`` (:mod:`obsim.gripper`); None without a family
+    (today's pads, the object's friction governs)."""
+    if cfg.gripper_family is None:
+        return None
+    mu = grip.pad_friction
+    return mu, mu * cfg.scene.torsional_length_m, mu * cfg.scene.rolling_length_m
+
+
+def effective_friction(state_log_mu: float, grip: GripperGeometry, cfg: SimConfig) -> float:
+    """The sliding friction of a pad contact in the MuJoCo tier: ``max(mu_f, pad_friction)`` in a
+    family's corpus, ``mu_f`` without one."""
+    mu = math.exp(state_log_mu)
+    return mu if cfg.gripper_family is None else max(mu, grip.pad_friction)
+
+
+def analytic_state(state: FloatArray, grip: GripperGeometry, cfg: SimConfig) -> FloatArray:
+    """The state the analytic tier is given: ``state`` with its friction entry (``log mu_f``,
+    :data:`STATE_LOG_FRICTION`) replaced by the log of :func:`effective_friction` in a family's
+    corpus; ``state`` itself without a family."""
+    if cfg.gripper_family is None:
+        return state
+    out = np.array(state, dtype=np.float64, copy=True)
+    out[STATE_LOG_FRICTION] = max(float(state[STATE_LOG_FRICTION]), math.log(grip.pad_friction))
+    return out
+
+
 def build_mjcf(spec: ObjectSpec, cfg: SimConfig, grip: GripperGeometry) -> tuple[str, dict[str, bytes]]:
     """The scene's MJCF text and its asset dictionary (texture PNG, visual mesh)."""
     assets: dict[str, bytes] = {"object_texture.png": spec.texture_png}
@@ -117,7 +150,7 @@ def build_mjcf(spec: ObjectSpec, cfg: SimConfig, grip: GripperGeometry) -> tuple
             f'<camera name="cam{i}" pos="{_arr(t[:3, 3])}" xyaxes="{_arr(t[:3, 0])} {_arr(t[:3, 1])}"'
             f' fovy="{cfg.camera.fovy_deg:.7g}"/>'
         )
-    grip_body, grip_act = gripper_mjcf(grip, cfg.rollout)
+    grip_body, grip_act = gripper_mjcf(grip, cfg.rollout, pad_contact(grip, cfg))
     c = cfg.camera
     xml = f"""<mujoco model="obsim-{spec.name}">
   <compiler angle="radian" autolimits="true"/>
