@@ -25,7 +25,7 @@ export PYOPENGL_PLATFORM ?= egl
 export PYTHONHASHSEED := 0
 
 APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
-PY_SOURCES := py/data/src py/train/src py/sim/src crates/python/python tests bench
+PY_SOURCES := py/data/src py/train/src py/sim/src crates/python/python crates/python/gen_surface.py tests bench
 DEPS_STAMP := $(VENV)/.deps-stamp
 PKGS_STAMP := $(VENV)/.pkgs-stamp
 

@@ -183,3 +183,27 @@ def test_bad_bundles_raise_their_own_exception_class(tmp_path: Path) -> None:
         ob.Head.load(tmp_path / "absent")
     assert issubclass(ob.ShapeMismatchError, ob.HeadError)
     assert issubclass(ob.HeadError, ValueError)
+
+
+def test_bindings_match_torch_with_a_gripper_descriptor() -> None:
+    # issue 19: the head conditioned on g (tests/vectors/head/d32-gripper), through the bindings
+    bundle = VECTORS / "d32-gripper"
+    io = load_file(str(bundle / "io.safetensors"))
+    head = ob.Head.load(bundle)
+    assert head.gripper_names is not None and len(head.gripper_names) == 6 and head.gripper is None
+    with pytest.raises(ob.GripperError, match="set_gripper"):
+        head.forward(io["z"], io["actions"])
+    with_g = head.with_gripper(io["gripper"].tolist())
+    assert np.abs(with_g.forward(io["z"], io["actions"]) - io["outputs"]).max() <= TOL
+    model = torch_head(bundle)
+    g = io["gripper"] + 0.5 * model.gripper_std.numpy()
+    z = np.random.default_rng(3).standard_normal((4, 32)).astype(np.float32)
+    a = io["actions"][:5]
+    with torch.no_grad():
+        ref = model.cross(torch.from_numpy(z), torch.from_numpy(a), torch.from_numpy(g)).numpy()
+    assert np.abs(head.with_gripper(g.tolist()).forward(z, a) - ref).max() <= TOL
+    spec = json.loads((bundle / "head.json").read_text())["gripper"]
+    with pytest.raises(ob.GripperOutOfRangeError, match="max_grip_force_n"):
+        head.with_gripper([*io["gripper"][:4].tolist(), spec["max"][4] + 1.0, float(io["gripper"][5])])
+    with pytest.raises(ob.GripperError, match="no gripper descriptor"):
+        ob.Head.load(VECTORS / "d32-rot6d").with_gripper([0.0] * 6)

@@ -111,6 +111,27 @@ impl Head {
         self.inner.latent_dim()
     }
 
+    /// The same head for the gripper descriptor `g` (a head conditioned on the gripper; the
+    /// crate's `Head::set_gripper` checks the length and the family's ranges).
+    fn with_gripper(&self, g: Vec<f32>) -> PyResult<Self> {
+        let mut inner = self.inner.clone();
+        inner.set_gripper(&g).map_err(to_py)?;
+        Ok(Self { inner })
+    }
+
+    /// The gripper descriptor set by `with_gripper`, or None.
+    #[getter]
+    fn gripper(&self) -> Option<Vec<f32>> {
+        self.inner.gripper().map(<[f32]>::to_vec)
+    }
+
+    /// The descriptor's component names of a head conditioned on the gripper, or None (a head
+    /// of the one gripper it was trained on).
+    #[getter]
+    fn gripper_names(&self) -> Option<Vec<String>> {
+        self.inner.spec().gripper.as_ref().map(|g| g.names.clone())
+    }
+
     /// Number of weights.
     #[getter]
     fn n_parameters(&self) -> usize {

@@ -118,7 +118,8 @@ def write_case(name: str, config: HeadConfig, seed: int) -> None:
     tensors: dict[str, torch.Tensor] = {}
     g = None
     if config.gripper_dim:  # a descriptor inside the family, away from its mean
-        g = model.gripper_mean + model.gripper_std * (2.0 * torch.rand(config.gripper_dim, generator=gen) - 1.0)
+        u = torch.rand(config.gripper_dim, generator=gen)
+        g = model.gripper_mean + model.gripper_std * (2.0 * u - 1.0)
         tensors["gripper"] = g.contiguous()
     with torch.no_grad():
         outputs = model.cross(z, actions, g)

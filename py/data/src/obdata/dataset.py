@@ -28,6 +28,9 @@ key              dtype, shape           meaning
 ``margin``       f32 (S, N_a)           analytic-tier margin
 ``executable``   bool (S, N_a)          only executable pairs enter loss/metrics
 ``weight``       f32 (S, N_a)           d rho / d nu, >= 0
+``gripper``      f32 (S, G)             optional: each scene's gripper descriptor
+                                        (a corpus over a gripper family)
+``gripper_id``   i16 (S,)               optional: the scene's family member
 ===============  =====================  ==========================================
 
 ``cam_K``/``cam_T`` are stored once per shard. Any missing fold, missing key, shape mismatch or
@@ -234,6 +237,8 @@ class Fold:
     margin: npt.NDArray[np.float32]
     executable: npt.NDArray[np.bool_]
     weight: npt.NDArray[np.float32]
+    gripper: npt.NDArray[np.float32] | None = None  # (S, G): a corpus over a gripper family
+    gripper_id: npt.NDArray[np.int16] | None = None  # (S,)
 
     @property
     def n_scenes(self) -> int:
@@ -280,6 +285,8 @@ class Fold:
             margin=self.margin[idx],
             executable=self.executable[idx],
             weight=self.weight[idx],
+            gripper=take(self.gripper),
+            gripper_id=take(self.gripper_id),
         )
 
     def observation_array(
@@ -335,6 +342,9 @@ def read_shard(path: Path) -> dict[str, npt.NDArray[Any]]:
             out["object_id"] = _require(z, "object_id", path)
             out["rgb"] = _require(z, "rgb", path)
             out["depth"] = _require(z, "depth", path)
+        for key in ("gripper", "gripper_id"):
+            if key in z.files:
+                out[key] = np.asarray(z[key])
     s, n_a = out["actions"].shape[:2] if out["actions"].ndim == 3 else (-1, -1)
     if out["actions"].ndim != 3 or out["actions"].shape[2] != 7:
         raise DatasetError(f"{path}: key 'actions' must be (S, N_a, 7), found {out['actions'].shape}")
@@ -362,6 +372,19 @@ def read_shard(path: Path) -> dict[str, npt.NDArray[Any]]:
             raise DatasetError(
                 f"{path}: key 'depth' must be (S, V, H, W) = {rgb.shape[:4]}, found {depth.shape}"
             )
+    if ("gripper" in out) != ("gripper_id" in out):
+        raise DatasetError(f"{path}: keys 'gripper' and 'gripper_id' come together (docs/dataset.md)")
+    if "gripper" in out:
+        if out["gripper"].ndim != 2 or out["gripper"].shape[0] != s:
+            raise DatasetError(
+                f"{path}: key 'gripper' must be (S, G) with S={s}, found {out['gripper'].shape}"
+            )
+        if out["gripper_id"].shape != (s,):
+            raise DatasetError(
+                f"{path}: key 'gripper_id' must have shape {(s,)}, found {out['gripper_id'].shape}"
+            )
+        if not np.all(np.isfinite(out["gripper"])):
+            raise DatasetError(f"{path}: key 'gripper' holds non-finite values")
     for key in ("actions", "slip", "margin", "weight"):
         if not np.all(np.isfinite(out[key])):
             raise DatasetError(f"{path}: key {key!r} holds non-finite values")
@@ -398,6 +421,8 @@ def _read_fold(root: Path, manifest: dict[str, Any], name: str, fold_type: type[
         margin=cat["margin"].astype(np.float32),
         executable=cat["executable"].astype(np.bool_),
         weight=cat["weight"].astype(np.float32),
+        gripper=cat["gripper"].astype(np.float32) if "gripper" in cat else None,
+        gripper_id=cat["gripper_id"].astype(np.int16) if "gripper_id" in cat else None,
     )
 
 

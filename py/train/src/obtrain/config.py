@@ -135,6 +135,9 @@ def config_hash(config: object) -> str:
 
 ENCODER_KINDS = ("resnet18", "small_cnn", "mlp", "state_mlp")
 FUSIONS = ("mean", "set")
+#: ``[model] gripper``: condition the head on the gripper descriptor g of each scene (issue 19):
+#: "auto" when the dataset stores one (a corpus over a gripper family), "on" (required), "off".
+GRIPPER_MODES = ("auto", "on", "off")
 """View-set fusions of the encoder (:class:`ModelConfig` ``fusion``)."""
 ESTIMATORS = ("marg", "post")
 #: ``[train] autocast``: "auto" (bf16 where the device computes bf16 natively, fp32 elsewhere:
@@ -173,6 +176,8 @@ class ModelConfig:
     ``mean`` (the paper's mean over per-view features) or ``set`` (distinct
     views only, their mean and spread, and a learned shrink of the variance with
     the number of distinct views).
+    ``gripper``: :data:`GRIPPER_MODES`; conditioned, the head reads each scene's gripper
+    descriptor (the dataset's ``gripper`` key) and exports the family's ranges.
     """
 
     encoder: str = "resnet18"
@@ -183,6 +188,7 @@ class ModelConfig:
     views: int = 0
     action_features: str = "rot6d"
     fusion: str = "mean"
+    gripper: str = "auto"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mlp_hidden", tuple(int(w) for w in self.mlp_hidden))
@@ -197,14 +203,19 @@ class ModelConfig:
             raise ValueError(f"views must be >= 0, got {self.views}")
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if self.gripper not in GRIPPER_MODES:
+            raise ValueError(f"gripper must be one of {GRIPPER_MODES}, got {self.gripper!r}")
         if self.action_features not in ACTION_FEATURES:
             raise ValueError(
                 f"action_features must be one of {tuple(ACTION_FEATURES)}, got {self.action_features!r}"
             )
 
-    def head_config(self) -> HeadConfig:
+    def head_config(self, gripper_names: tuple[str, ...] = ()) -> HeadConfig:
         return HeadConfig(
-            latent_dim=self.latent_dim, hidden=self.head_hidden, action_features=self.action_features
+            latent_dim=self.latent_dim,
+            hidden=self.head_hidden,
+            action_features=self.action_features,
+            gripper_names=gripper_names,
         )
 
 
@@ -254,6 +265,7 @@ class TrainConfig:
     seed: int = 0
     init_weights: str = ""
     exclude_objects: tuple[int, ...] = ()
+    grippers: tuple[int, ...] = ()
     max_train_scenes: int = 0
     val_samples_seed: int = 12345
     view_subsets: str = "fixed"
@@ -265,6 +277,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "exclude_objects", tuple(int(o) for o in self.exclude_objects))
+        object.__setattr__(self, "grippers", tuple(int(o) for o in self.grippers))
         if self.view_subsets not in VIEW_SUBSETS:
             raise ValueError(f"view_subsets must be one of {VIEW_SUBSETS}, got {self.view_subsets!r}")
         if self.importance_weights not in IMPORTANCE_WEIGHTS:

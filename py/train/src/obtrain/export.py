@@ -88,7 +88,8 @@ def load_head_bundle(bundle: Path) -> OutcomeHead:
     spec = json.loads((bundle / "head.json").read_text())
     model = OutcomeHead(HeadConfig.from_dict(spec))
     missing, unexpected = model.load_state_dict(load_file(str(bundle / "head.safetensors")), strict=False)
-    if set(missing) != {"action_mean", "action_std", *GRIPPER_BUFFERS} or unexpected:
+    buffers = {"action_mean", "action_std", *(GRIPPER_BUFFERS if model.config.gripper_dim else ())}
+    if set(missing) != buffers or unexpected:
         raise ValueError(
             f"{bundle}: head tensors do not match head.json (missing {missing}, unexpected {unexpected})"
         )

@@ -129,15 +129,18 @@ class OutcomeModel(nn.Module):
         actions: torch.Tensor,
         eps: torch.Tensor | None,
         mask: torch.Tensor | None = None,
+        gripper: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(head outputs (B, K, N_a, 6), mu, logvar); ``eps=None`` means z = mu; ``mask``
-        (B, V) bool: the fused views of each scene (None: all)."""
+        (B, V) bool: the fused views of each scene (None: all); ``gripper`` (B, G) each scene's
+        descriptor, read only by a head conditioned on it."""
         mu, logvar = self.encode(obs, mask)
         if eps is None:
             z = mu[:, None, :]
         else:
             z = mu[:, None, :] + torch.exp(0.5 * logvar)[:, None, :] * eps
-        return head_cross_batch(self.head, z, actions), mu, logvar
+        g = gripper if self.head.config.gripper_dim else None
+        return head_cross_batch(self.head, z, actions, g), mu, logvar
 
 
 @dataclass
@@ -149,6 +152,7 @@ class Batch:
     slip: torch.Tensor
     weight: torch.Tensor
     executable: torch.Tensor
+    gripper: torch.Tensor | None = None  # (B, G): a corpus over a gripper family
 
 
 def observations_nhwc(fold: Fold, idx: npt.NDArray[np.int64], views: int) -> torch.Tensor:
@@ -192,6 +196,7 @@ def make_batch(
         slip=t(fold.slip),
         weight=t(fold.weight),
         executable=t(fold.executable),
+        gripper=None if fold.gripper is None else t(fold.gripper),
     )
 
 
@@ -208,11 +213,51 @@ def input_normalisation(
     return flat.mean(dim=1), flat.std(dim=1)
 
 
-def build_model(config: FitConfig, view_shape: tuple[int, ...], init_weights: Path | None) -> OutcomeModel:
+def build_model(
+    config: FitConfig,
+    view_shape: tuple[int, ...],
+    init_weights: Path | None,
+    gripper_names: tuple[str, ...] = (),
+) -> OutcomeModel:
     torch.manual_seed(config.train.seed)
     encoder = build_encoder(config.model, view_shape, init_weights)
-    head = OutcomeHead(config.model.head_config())
+    head = OutcomeHead(config.model.head_config(gripper_names))
     return OutcomeModel(encoder, head, constant_z=config.train.constant_z)
+
+
+def gripper_family(
+    config: FitConfig, manifest: dict[str, Any], fold: Fold, where: object
+) -> dict[str, Any] | None:
+    """The gripper family the head is conditioned on (``[model] gripper``), or None: ``names``,
+    ``min``, ``max`` from the dataset manifest's ``gripper_family``; ValueError naming the dataset
+    when "on" meets a dataset without one."""
+    mode = config.model.gripper
+    has = fold.gripper is not None
+    if mode == "on" and not has:
+        raise ValueError(
+            f"{where}: [model] gripper = \"on\" needs a corpus over a gripper family (key 'gripper')"
+        )
+    if mode == "off" or not has:
+        return None
+    fam = manifest.get("gripper_family")
+    if not isinstance(fam, dict) or not all(k in fam for k in ("names", "min", "max")):
+        raise ValueError(
+            f"{where}: the shards store 'gripper' but manifest.json has no gripper_family names/min/max"
+        )
+    assert fold.gripper is not None
+    if fold.gripper.shape[1] != len(fam["names"]):
+        raise ValueError(
+            f"{where}: 'gripper' has {fold.gripper.shape[1]} components, the family names {fam['names']}"
+        )
+    return {"names": tuple(str(n) for n in fam["names"]), "min": list(fam["min"]), "max": list(fam["max"])}
+
+
+def _filter_grippers(fold: Fold, keep: tuple[int, ...], where: object) -> Fold:
+    if not keep:
+        return fold
+    if fold.gripper_id is None:
+        raise ValueError(f"{where}: [train] grippers = {list(keep)} needs a corpus over a gripper family")
+    return fold.select(np.flatnonzero(np.isin(fold.gripper_id, np.asarray(keep))))
 
 
 #: The /proc/cpuinfo flags recorded with a run and the benchmark (the ones that decide speed).
@@ -340,7 +385,7 @@ def predict(
         if not deterministic:
             eps = torch.randn(len(idx), k, config.model.latent_dim, generator=gen).to(device)
         with _autocast(speed, device):
-            out, mu, logvar = model(b.obs, b.actions, eps)
+            out, mu, logvar = model(b.obs, b.actions, eps, None, b.gripper)
         out = out.float()
         s_all.append(torch.sigmoid(out[..., 0]).mean(dim=1).cpu())
         mu_all.append(mu.float().cpu())
@@ -501,14 +546,17 @@ def fit(
     if init_weights is None and tc.init_weights:
         init_weights = Path(tc.init_weights)
     ds = dataset if dataset is not None else load_dataset(data, ("train", "val"))
-    train = pair_weight_fold(_filter_objects(ds.folds["train"], tc.exclude_objects), config)
-    val = _filter_objects(ds.folds["val"], tc.exclude_objects)
+    train = _filter_grippers(_filter_objects(ds.folds["train"], tc.exclude_objects), tc.grippers, data)
+    train = pair_weight_fold(train, config)
+    val = _filter_grippers(_filter_objects(ds.folds["val"], tc.exclude_objects), tc.grippers, data)
     if tc.max_train_scenes:
         train = train.select(np.arange(min(tc.max_train_scenes, train.n_scenes)))
     if train.n_scenes == 0 or val.n_scenes == 0:
         raise ValueError(
-            f"{data}: no training or validation scene left after exclude_objects={tc.exclude_objects}"
+            f"{data}: no training or validation scene left after exclude_objects={tc.exclude_objects}, "
+            f"grippers={list(tc.grippers)}"
         )
+    family = gripper_family(config, ds.manifest, train, data)
     state_input = config.model.encoder == "state_mlp"
     if not state_input and config.model.encoder in ("resnet18", "small_cnn") and not train.is_image:
         raise ValueError(f"{data}: encoder {config.model.encoder!r} needs image folds (rgb/depth)")
@@ -518,7 +566,7 @@ def fit(
 
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
-    model = build_model(config, view_shape, init_weights)
+    model = build_model(config, view_shape, init_weights, family["names"] if family else ())
     model.to(device)
     if speed.channels_last:
         model.to(memory_format=torch.channels_last)
@@ -544,6 +592,12 @@ def fit(
         model.encoder.set_input_normalisation(mean, std)
         a = train.actions[train.executable]  # features of the executable pairs (all, if fewer than 2)
         model.head.fit_action_normalisation(torch.from_numpy(a if a.shape[0] >= 2 else train.actions))
+        if family is not None:
+            assert train.gripper is not None
+            g = torch.from_numpy(train.gripper).double()
+            lo, hi = torch.tensor(family["min"]), torch.tensor(family["max"])
+            std = g.std(dim=0, correction=0).float().clamp(min=1e-3 * float((hi - lo).abs().max()) + 1e-12)
+            model.head.set_gripper_family(g.mean(dim=0).float(), std, lo, hi)
         model.to(device)
 
     run_info = {
@@ -644,7 +698,7 @@ def fit(
                     w = w_local / totals[0].float()
                     n_all = int(totals[1])
                 with _autocast(speed, device):
-                    out_t, mu, logvar = net(b.obs, b.actions, item.eps, item.mask)
+                    out_t, mu, logvar = net(b.obs, b.actions, item.eps, item.mask, b.gripper)
                 terms = outcome_loss(
                     out_t,
                     b.success,

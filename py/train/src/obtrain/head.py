@@ -103,10 +103,18 @@ class OutcomeHead(nn.Module):
         self.register_buffer("action_mean", torch.zeros(c.feature_dim))
         self.register_buffer("action_std", torch.ones(c.feature_dim))
         g = c.gripper_dim
-        self.register_buffer("gripper_mean", torch.zeros(g))
-        self.register_buffer("gripper_std", torch.ones(g))
-        self.register_buffer("gripper_min", torch.full((g,), -math.inf))
-        self.register_buffer("gripper_max", torch.full((g,), math.inf))
+        # buffers only for a head conditioned on the gripper, so that a head of one gripper has the
+        # state dict (and the checkpoints) it had before the descriptor existed
+        for name, value in (
+            ("gripper_mean", torch.zeros(g)),
+            ("gripper_std", torch.ones(g)),
+            ("gripper_min", torch.full((g,), -math.inf)),
+            ("gripper_max", torch.full((g,), math.inf)),
+        ):
+            if g:
+                self.register_buffer(name, value)
+            else:
+                setattr(self, name, value)
         layers: list[nn.Module] = []
         n_in = c.input_dim
         for w in c.action_layers:

@@ -56,10 +56,13 @@ def sample_latents(mu: torch.Tensor, logvar: torch.Tensor, eps: torch.Tensor | N
     return mu[:, None, :] + torch.exp(0.5 * logvar)[:, None, :] * eps
 
 
-def head_cross_batch(head: OutcomeHead, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """Per-scene cross product: z (B, K, d), actions (B, N_a, 7) -> (B, K, N_a, 6)."""
+def head_cross_batch(
+    head: OutcomeHead, z: torch.Tensor, actions: torch.Tensor, gripper: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Per-scene cross product: z (B, K, d), actions (B, N_a, 7) -> (B, K, N_a, 6); ``gripper``
+    (B, G) each scene's descriptor for a head conditioned on it."""
     gamma, beta = head.film(z)
-    e = head.embed_actions(actions)
+    e = head.embed_actions(actions, None if gripper is None else gripper[:, None, :])
     return head.head_from_film(gamma[:, :, None, :], beta[:, :, None, :], e[:, None, :, :])
 
 

@@ -51,16 +51,27 @@ def score_fold(
     bundle: Path, fold: Fold, k: int = 8, seed: int = 0, latents: tuple[F32, F32] | None = None
 ) -> dict[str, F32]:
     """Mixture s and v (S, N_a) from the Rust head, with the encoder's mu/logvar (or the given
-    ``latents``, (mu, logvar) each (S, d))."""
+    ``latents``, (mu, logvar) each (S, d)). A head conditioned on the gripper scores each scene
+    with that scene's descriptor (the fold's ``gripper``; a fold without one is refused)."""
     head = ob.Head.load(bundle)
+    if head.gripper_names is not None and fold.gripper is None:
+        raise ValueError(f"{bundle}: the head is conditioned on the gripper, the fold stores no 'gripper'")
     if latents is None:
         mu, logvar = encode_fold(load_encoder(bundle), fold)
     else:
         mu, logvar = latents
     s = np.empty((fold.n_scenes, fold.n_cand), dtype=np.float32)
     v = np.empty_like(s)
+    per_gripper: dict[bytes, ob.Head] = {}
     for i in range(fold.n_scenes):
-        m = head.mixture(mu[i], logvar[i], fold.actions[i], k, seed, i)
+        h = head
+        if head.gripper_names is not None:
+            assert fold.gripper is not None
+            key = fold.gripper[i].tobytes()
+            if key not in per_gripper:  # one head per distinct descriptor (a family has a few)
+                per_gripper[key] = head.with_gripper(fold.gripper[i].tolist())
+            h = per_gripper[key]
+        m = h.mixture(mu[i], logvar[i], fold.actions[i], k, seed, i)
         s[i] = m.s
         v[i] = m.v
     return {"s": s, "v": v, "mu": mu, "logvar": logvar}
