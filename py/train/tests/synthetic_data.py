@@ -90,3 +90,38 @@ def write_dataset(
     }
     (root / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return root
+
+
+#: A two-member gripper family (the descriptor of docs/sim.md, "Gripper family").
+NAMES = ("max_opening_m", "pad_width_m", "pad_height_m", "finger_depth_m", "max_grip_force_n", "pad_friction")
+MEMBERS = np.array([[0.08, 0.022, 0.018, 0.045, 20.0, 0.1], [0.05, 0.03, 0.02, 0.03, 40.0, 0.9]], np.float32)
+
+
+def write_family_dataset(root: Path, sizes: dict[str, int]) -> Path:
+    """The loop fixture's task (4 candidates, 2 views) over the two :data:`MEMBERS`, alternating by
+    scene; member 1's candidates also succeed with probability 0.9 each (an outcome that depends
+    on the gripper, not on the views). Shards store ``gripper``/``gripper_id``, the manifest the
+    ``gripper_family``."""
+    from obdata.dataset import write_manifest, write_npz
+
+    for f, (name, n) in enumerate(sizes.items()):
+        arr = fold_arrays(n, 4, 2, 0, name)
+        gid = (np.arange(n) % 2).astype(np.int16)
+        rng = np.random.default_rng(100 + f)
+        p1 = rng.random((n, 4)) < 0.9
+        arr["success"] = np.where(gid[:, None] == 1, p1 | (arr["success"] == 1), arr["success"]).astype(np.uint8)
+        arr["gripper"], arr["gripper_id"] = MEMBERS[gid], gid
+        write_npz(root / name / "shard-00000.npz", arr, compress=False)
+    write_manifest(
+        root,
+        {
+            "folds": {k: v for k, v in sizes.items()},
+            "gripper_family": {
+                "names": list(NAMES),
+                "min": MEMBERS.min(0).tolist(),
+                "max": MEMBERS.max(0).tolist(),
+                "members": MEMBERS.tolist(),
+            },
+        },
+    )
+    return root

@@ -12,9 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from synthetic_data import fold_arrays
+from synthetic_data import MEMBERS, NAMES, write_family_dataset
 
-from obdata.dataset import write_manifest, write_npz
 from obtrain.config import load_fit_config
 from obtrain.data import load_dataset
 from obtrain.export import export_bundle, load_head_bundle
@@ -23,39 +22,11 @@ from obtrain.score import score_fold
 
 REPO = Path(__file__).resolve().parents[3]
 SYNTH = REPO / "configs" / "train" / "synthetic.toml"
-NAMES = ("max_opening_m", "pad_width_m", "pad_height_m", "finger_depth_m", "max_grip_force_n", "pad_friction")
-MEMBERS = np.array([[0.08, 0.022, 0.018, 0.045, 20.0, 0.1], [0.05, 0.03, 0.02, 0.03, 40.0, 0.9]], np.float32)
-
-
-def _family_dataset(root: Path, sizes: dict[str, int]) -> Path:
-    """The loop fixture's task where member 1's grasps succeed far more often (its success logit
-    is shifted by +3): an outcome that depends on the gripper, not on the views."""
-    for f, (name, n) in enumerate(sizes.items()):
-        arr = fold_arrays(n, 4, 2, 0, name)
-        gid = (np.arange(n) % 2).astype(np.int16)
-        rng = np.random.default_rng(100 + f)
-        p1 = rng.random((n, 4)) < 0.9
-        arr["success"] = np.where(gid[:, None] == 1, p1 | (arr["success"] == 1), arr["success"]).astype(np.uint8)
-        arr["gripper"], arr["gripper_id"] = MEMBERS[gid], gid
-        write_npz(root / name / "shard-00000.npz", arr, compress=False)
-    write_manifest(
-        root,
-        {
-            "folds": {k: v for k, v in sizes.items()},
-            "gripper_family": {
-                "names": list(NAMES),
-                "min": MEMBERS.min(0).tolist(),
-                "max": MEMBERS.max(0).tolist(),
-                "members": MEMBERS.tolist(),
-            },
-        },
-    )
-    return root
 
 
 @pytest.fixture(scope="module")
 def family(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _family_dataset(tmp_path_factory.mktemp("family"), {"train": 256, "val": 64})
+    return write_family_dataset(tmp_path_factory.mktemp("family"), {"train": 256, "val": 64})
 
 
 def test_a_family_dataset_trains_a_conditioned_head(family: Path, tmp_path: Path) -> None:

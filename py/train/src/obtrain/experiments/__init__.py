@@ -18,6 +18,7 @@ E6      active perception (sec. E6)                            ``e6``
 E7      deterministic point estimate (sec. E7)                 ``e7``
 E8      ablations (tab:ablations)                              ``e8``
 E9      leave-one-object-out (tab:loo)                         ``e9``
+E10     leave-one-gripper-out (beyond the paper; issue 19)     ``e10``
 ======  =====================================================  ==========================
 """
 
@@ -28,7 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-EXPERIMENTS: dict[str, str] = {f"E{i}": f"obtrain.experiments.e{i}" for i in range(1, 10)}
+EXPERIMENTS: dict[str, str] = {f"E{i}": f"obtrain.experiments.e{i}" for i in range(1, 11)}
 
 RunFn = Callable[[Path, Path, Path, dict[str, Any]], dict[str, Any]]
 

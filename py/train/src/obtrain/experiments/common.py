@@ -63,6 +63,9 @@ EXTRA_KEYS = {
     "ident_sim_rel_tol": "E4 (simulator): relative tolerance of the finite differences (default 1e-2)",
     "ident_sim_scenes_per_object": "E4 (simulator): scenes per object (default 2)",
     "ident_sim_step": "E4 (simulator): finite-difference step (default 1e-3)",
+    "e10_fit_config": "E10: the fit config of its runs (default configs/train/e10.toml)",
+    "e10_threads": "E10: torch threads of each fit (default 2)",
+    "e10_holdout": "E10: the family members held out in turn (default all)",
 }
 """Experiment-specific ``[eval]`` keys (kept in :attr:`EvalConfig.extra`), with what each sets."""
 

@@ -560,6 +560,71 @@ def _e8(d: dict[str, Any]) -> list[str]:
     return lines + _table(["variant", "within", "(paper)", "pooled", "(paper)", "response", "(paper)"], rows)
 
 
+def _e10(d: dict[str, Any]) -> list[str]:
+    def g(row: dict[str, Any]) -> str:
+        m = row["gripper"]
+        pads = f"{1000 * m['pad_width_m']:.0f}x{1000 * m['pad_height_m']:.0f} mm"
+        force, mu = m["max_grip_force_n"], m["pad_friction"]
+        return f"{1000 * m['max_opening_m']:.0f} mm, {force:.0f} N, pads {pads}, mu {mu:.2f}"
+
+    rows = []
+    for r in d["rows"]:
+        mo, df = r["models"], r["differences"]
+        rows.append(
+            [
+                f"{r['held_out']} ({g(r)})",
+                str(r["n_train_scenes"]),
+                " / ".join(_f(mo[k]["within_auc"]["value"]) for k in ("family", "own", "other")),
+                _f(df["family_minus_other"]),
+                _f(df["family_over_own"]),
+                " / ".join(_f(mo[k]["selective_success"]["value"]) for k in ("family", "own", "other")),
+                " / ".join(_f(mo[k]["filter"]["pair_coverage"]["value"]) for k in ("family", "own", "other")),
+            ]
+        )
+    p = d["pooled"]
+    w, df = p["within_auc"], p["differences"]
+    rows.append(
+        [
+            "pooled over the held-out grippers",
+            "",
+            " / ".join(_f(w[k]["value"]) for k in ("family", "own", "other")),
+            _f(df["family_minus_other"]),
+            _f(df["family_over_own"]),
+            "",
+            "",
+        ]
+    )
+    goals = d.get("goals", {})
+    lines = [
+        "Beyond the paper (issue 19): leave-one-gripper-out on a corpus over a family of "
+        f"{len(d.get('members', []))} parallel-jaw grippers (`{d['corpus'].get('data', '')}`). For each "
+        "held-out gripper: the family head conditioned on g and trained on the other grippers (as many "
+        "training scenes as the gripper's own), the gripper's own head, and the head of the next gripper in "
+        "the family, all scored on the held-out gripper's test scenes; each filter calibrated on its "
+        "model's own training grippers at the drift level. Cells: value [95% scene-clustered interval].",
+        "",
+    ]
+    lines += _table(
+        [
+            "held-out gripper",
+            "train scenes",
+            "within AUC family / own / other",
+            "family - other",
+            "family / own",
+            "selective success",
+            "pair coverage",
+        ],
+        rows,
+    )
+    lines += [
+        f"Goals: family >= 0.9 x own: {_verdict(goals.get('family_at_least_0.9_of_own'), 'met', 'NOT met')}; "
+        "family above the other gripper's head with the interval of the difference above 0: "
+        f"{_verdict(goals.get('family_above_other_interval'), 'met', 'NOT met')}.",
+        "",
+    ]
+    return lines
+
+
 def _e9(d: dict[str, Any]) -> list[str]:
     rows = [
         [
@@ -835,6 +900,14 @@ def write_results_doc(study_dir: Path, doc: Path, meta: dict[str, Any]) -> Path:
             lines += [f"### {exp}: {d.get('title', '')}", ""]
             rel = os.path.relpath(res, doc.parent)
             lines += [ln.replace("RES/", f"{rel}/") for ln in fn(d)]
+    # experiments beyond the paper, run on their own corpora (E10: a gripper family)
+    beyond = [
+        (exp, fn, d) for exp, fn in (("E10", _e10),) if (d := _load(study_dir / "beyond", exp)) is not None
+    ]
+    if beyond:
+        lines += ["## Beyond the paper", ""]
+    for exp, fn, d in beyond:
+        lines += [f"### {exp}: {d.get('title', '')}", "", *fn(d)]
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(lines) + "\n")
     return doc

@@ -1,0 +1,91 @@
+"""E10 (issue 19): leave-one-gripper-out on a two-member family of the loop fixture. The experiment
+trains its runs (family-<h>, only-<m>), scores each held-out member's test scenes with the family
+head (its own g), the member's own head and the other member's head, and writes the paired
+differences; the pooled figures are recomputed here from the per-member ones."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from synthetic_data import write_family_dataset
+
+from obtrain.experiments import load_experiment
+from obtrain.experiments.common import ExperimentInputError
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+@pytest.fixture(scope="module")
+def e10(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    root = tmp_path_factory.mktemp("e10")
+    data = write_family_dataset(root / "data", {"train": 160, "val": 32, "cal": 80, "test": 80})
+    cfg = {
+        "bootstrap": 50,
+        "runs_dir": str(root / "runs"),
+        "e10_fit_config": str(REPO / "configs/train/synthetic.toml"),
+        "e10_threads": 1,
+        "drift_alpha": 0.2,
+    }
+    res = load_experiment("E10")(root / "runs", data, root / "out", cfg)
+    return res, root
+
+
+def test_e10_trains_its_runs_and_reports_every_held_out_member(e10: tuple[dict, Path]) -> None:
+    res, root = e10
+    assert sorted(p.name for p in (root / "runs").iterdir()) == ["family-0", "family-1", "only-0", "only-1"]
+    on_disk = json.loads((root / "out" / "E10.json").read_text())
+    assert on_disk["experiment"] == "E10" and len(res["rows"]) == 2
+    import jsonschema
+
+    from obtrain.experiments.common import RESULTS_SCHEMA
+
+    validator = jsonschema.Draft202012Validator(json.loads(RESULTS_SCHEMA.read_text()))
+    assert not [e.message for e in validator.iter_errors(on_disk)]
+    assert not validator.is_valid({**on_disk, "rows": []})
+    for row in res["rows"]:
+        h = row["held_out"]
+        assert row["other"] == 1 - h and row["n_train_scenes"] == 80
+        assert row["models"]["family"]["calibration"]["members"] == [1 - h]
+        assert row["models"]["own"]["calibration"]["members"] == [h]
+        for name in ("family", "own", "other"):
+            auc = row["models"][name]["within_auc"]["value"]
+            assert auc is None or 0.0 <= auc <= 1.0
+    # the family runs saw as many training scenes as the member's own run, from the other member
+    info = json.loads((root / "runs" / "family-0" / "config.json").read_text())
+    assert info["n_train_scenes"] == 80
+
+
+def test_pooled_difference_is_the_scene_mean_over_both_folds(e10: tuple[dict, Path]) -> None:
+    res, _ = e10
+    d = [r["differences"]["family_minus_other"] for r in res["rows"]]
+    pooled = res["pooled"]["differences"]["family_minus_other"]
+    n = [x["n"] for x in d]
+    assert pooled["n"] == sum(n)
+    vals = [x["value"] for x in d]
+    if all(v is not None for v in vals) and sum(n) > 0:
+        assert pooled["value"] == pytest.approx(float(np.dot(vals, n) / sum(n)), rel=1e-9)
+    goals = res["goals"]
+    assert set(goals) == {"family_at_least_0.9_of_own", "family_above_other_interval"}
+
+
+def test_e10_refuses_a_corpus_without_a_family(tmp_path: Path, small_synthetic: Path) -> None:
+    with pytest.raises(ExperimentInputError, match="needs a corpus over a gripper family"):
+        load_experiment("E10")(tmp_path, small_synthetic, tmp_path / "out", {"runs_dir": str(tmp_path)})
+
+
+def test_the_results_page_renders_e10(e10: tuple[dict, Path], tmp_path: Path) -> None:
+    import shutil
+
+    from obtrain.experiments.report import write_results_doc
+
+    res, root = e10
+    (tmp_path / "study" / "beyond").mkdir(parents=True)
+    shutil.copy(root / "out" / "E10.json", tmp_path / "study" / "beyond" / "E10.json")
+    text = write_results_doc(tmp_path / "study", tmp_path / "results.md", {"corpora": []}).read_text()
+    assert "## Beyond the paper" in text and f"### E10: {res['title']}" in text
+    pooled = next(ln for ln in text.splitlines() if ln.startswith("| pooled over the held-out grippers"))
+    w = res["pooled"]["within_auc"]["family"]["value"]
+    assert (f"{w:.3f}" if w is not None else "--") in pooled
