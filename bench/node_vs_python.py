@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import outcome_bottleneck as ob
 from obtrain.export import load_head_bundle
 from obtrain.head import OutcomeHead
 
@@ -43,19 +44,11 @@ def load_head(bundle: Path) -> tuple[OutcomeHead, int]:
     return model, model.config.latent_dim
 
 
-def rho(rng: np.random.Generator, n: int) -> np.ndarray:
-    t = rng.uniform([-0.08, -0.08, 0.01], [0.08, 0.08, 0.12], size=(n, 3))
-    half = np.pi * rng.uniform(size=n)
-    r = np.stack([np.pi * np.cos(half), np.pi * np.sin(half), np.zeros(n)], axis=1)
-    w = rng.uniform(0.02, 0.08, size=(n, 1))
-    return np.concatenate([t, r, w], axis=1).astype(np.float32)
-
-
 def python_decision(
     model: OutcomeHead, mu: np.ndarray, logvar: np.ndarray, q_hat: float, lam: float, seq: int
 ) -> dict:
     rng = np.random.default_rng(seq)
-    cand = rho(rng, N_A)
+    cand = np.asarray(ob.sample_rho(N_A, 0, seq))  # the node's rho sampler (outcome_head::Rho)
     eps = rng.standard_normal((K, mu.size)).astype(np.float32)
     z = mu + np.exp(0.5 * logvar) * eps
     with torch.no_grad():

@@ -14,8 +14,10 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"obdata": ROOT / "py/data/src", "obtrain": ROOT / "py/train/src", "obsim": ROOT / "py/sim/src"}
 
 
-def _graph(package: str, src: Path) -> dict[str, set[str]]:
-    graph: dict[str, set[str]] = {}
+def module_imports(src: Path, package: str) -> dict[str, set[str]]:
+    """Module of ``package`` (under ``src``) -> every module it imports by absolute name, at module
+    level or inside a function (also used by tests/test_layers.py)."""
+    out: dict[str, set[str]] = {}
     for f in sorted((src / package).rglob("*.py")):
         parts = f.relative_to(src).with_suffix("").parts
         name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
@@ -25,8 +27,15 @@ def _graph(package: str, src: Path) -> dict[str, set[str]]:
                 deps.add(node.module)
             elif isinstance(node, ast.Import):
                 deps.update(a.name for a in node.names)
-        graph[name] = {d for d in deps if d.split(".")[0] == package and d != name and d != package}
-    return graph
+        out[name] = deps
+    return out
+
+
+def _graph(package: str, src: Path) -> dict[str, set[str]]:
+    return {
+        name: {d for d in deps if d.split(".")[0] == package and d != name and d != package}
+        for name, deps in module_imports(src, package).items()
+    }
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str] | None:

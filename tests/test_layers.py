@@ -11,7 +11,6 @@ made unimportable instead. The import graph between the packages is checked from
 
 from __future__ import annotations
 
-import ast
 import subprocess
 import sys
 import textwrap
@@ -19,6 +18,8 @@ import tomllib
 from pathlib import Path
 
 import pytest
+
+from tests.test_import_cycles import module_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = {"obdata": ROOT / "py/data/src", "obsim": ROOT / "py/sim/src", "obtrain": ROOT / "py/train/src"}
@@ -108,18 +109,7 @@ def test_obtrain_core_imports_without_the_simulator() -> None:
 
 def _imports(src: Path, package: str) -> dict[str, set[str]]:
     """Module -> the project's packages it imports (at module level or inside a function)."""
-    out: dict[str, set[str]] = {}
-    for f in sorted((src / package).rglob("*.py")):
-        parts = f.relative_to(src).with_suffix("").parts
-        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-        deps: set[str] = set()
-        for node in ast.walk(ast.parse(f.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                deps.add(node.module.split(".")[0])
-            elif isinstance(node, ast.Import):
-                deps.update(a.name.split(".")[0] for a in node.names)
-        out[name] = deps & set(SRC)
-    return out
+    return {m: {d.split(".")[0] for d in deps} & set(SRC) for m, deps in module_imports(src, package).items()}
 
 
 def _allowed(package: str, module: str) -> set[str]:

@@ -55,6 +55,18 @@ impl OnePerScene {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         (0..n_scenes).map(|_| uniform_below(&mut rng, n_cand as u64) as usize).collect()
     }
+
+    /// [`OnePerScene::choices`] for sizes given by a caller (not read from validated
+    /// [`crate::Scenes`]).
+    ///
+    /// # Errors
+    /// [`crate::Error::ShapeMismatch`] when `n_cand == 0` (a scene without candidates has no choice).
+    pub fn checked_choices(&self, n_scenes: usize, n_cand: usize) -> Result<Vec<usize>> {
+        if n_cand == 0 {
+            return Err(crate::Error::ShapeMismatch { what: "candidates per scene", expected: 1, found: 0 });
+        }
+        Ok(self.choices(n_scenes, n_cand))
+    }
 }
 
 /// An unbiased uniform integer in `0..n` (`n >= 1`), Lemire (2019).
@@ -160,6 +172,8 @@ mod tests {
 
     #[test]
     fn choices_are_reproducible_and_label_free() {
+        assert!(OnePerScene { seed: 3 }.checked_choices(4, 0).is_err());
+        assert_eq!(OnePerScene { seed: 3 }.checked_choices(100, 8).unwrap(), OnePerScene { seed: 3 }.choices(100, 8));
         let a = OnePerScene { seed: 3 }.choices(100, 8);
         let b = OnePerScene { seed: 3 }.choices(100, 8);
         let c = OnePerScene { seed: 4 }.choices(100, 8);

@@ -310,13 +310,31 @@ pub struct RhoSection {
 }
 
 impl Default for RhoSection {
+    /// `outcome_head::Rho::default()`, the one place the default rho is written.
     fn default() -> Self {
+        let r = outcome_head::Rho::default();
         Self {
-            translation_min_m: [-0.08, -0.08, 0.01],
-            translation_max_m: [0.08, 0.08, 0.12],
+            translation_min_m: r.translation_min_m,
+            translation_max_m: r.translation_max_m,
             rotation: RhoRotation::TopDown,
-            width_min_m: 0.02,
-            width_max_m: 0.08,
+            width_min_m: r.width_min_m,
+            width_max_m: r.width_max_m,
+        }
+    }
+}
+
+impl RhoSection {
+    /// The sampler of this section (`outcome_head::Rho`, the one implementation of rho).
+    pub fn to_rho(&self) -> outcome_head::Rho {
+        outcome_head::Rho {
+            translation_min_m: self.translation_min_m,
+            translation_max_m: self.translation_max_m,
+            rotation: match self.rotation {
+                RhoRotation::TopDown => outcome_head::RhoRotation::TopDown,
+                RhoRotation::Uniform => outcome_head::RhoRotation::Uniform,
+            },
+            width_min_m: self.width_min_m,
+            width_max_m: self.width_max_m,
         }
     }
 }

@@ -10,6 +10,7 @@ pub mod head;
 mod kernels;
 pub mod mixture;
 pub mod peak;
+pub mod rho;
 pub mod tta;
 
 pub use acquisition::{Acquisition, AcquisitionScratch, AcquisitionSpec, argmax_first};
@@ -19,4 +20,5 @@ pub use features::ActionFeatures;
 pub use gemm::{Isa, active_isa};
 pub use head::{Head, Scratch};
 pub use mixture::{LogLik, Mixture, Outcome, d_marg, d_post, rng_for, sample_latents, success_moments};
+pub use rho::{RHO_KEY_TAG, Rho, RhoRotation};
 pub use tta::{Assimilation, Gaussian, HeadProbe, ProbeLikelihood, TtaConfig};

@@ -138,10 +138,8 @@ fn one_per_scene_choices<'py>(
     n_cand: usize,
     seed: u64,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
-    if n_cand == 0 {
-        return Err(to_py(Error::ShapeMismatch { what: "candidates per scene", expected: 1, found: 0 }));
-    }
-    let v: Vec<i64> = OnePerScene { seed }.choices(n_scenes, n_cand).into_iter().map(|j| j as i64).collect();
+    let choices = OnePerScene { seed }.checked_choices(n_scenes, n_cand).map_err(to_py)?;
+    let v: Vec<i64> = choices.into_iter().map(|j| j as i64).collect();
     Ok(v.into_pyarray(py))
 }
 

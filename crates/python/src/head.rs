@@ -349,6 +349,38 @@ fn sample_latents<'py>(
     to_numpy(py, &[k, d], z)
 }
 
+/// n candidates (n, 7) drawn from the node's reference measure rho for decision `seq` of a node
+/// seeded `seed` (`outcome_head::Rho::sample`, the sampler the decision node runs; the defaults are
+/// configs/node.toml's `[rho]`).
+#[pyfunction]
+#[pyo3(signature = (n, seed, seq, translation_min_m = None, translation_max_m = None, rotation = "top-down",
+                    width_min_m = None, width_max_m = None))]
+#[allow(clippy::too_many_arguments)]
+fn sample_rho<'py>(
+    py: Python<'py>,
+    n: usize,
+    seed: u64,
+    seq: u64,
+    translation_min_m: Option<[f32; 3]>,
+    translation_max_m: Option<[f32; 3]>,
+    rotation: &str,
+    width_min_m: Option<f32>,
+    width_max_m: Option<f32>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let d = outcome_head::Rho::default();
+    let rho = outcome_head::Rho {
+        translation_min_m: translation_min_m.unwrap_or(d.translation_min_m),
+        translation_max_m: translation_max_m.unwrap_or(d.translation_max_m),
+        rotation: outcome_head::RhoRotation::parse(rotation).map_err(to_py)?,
+        width_min_m: width_min_m.unwrap_or(d.width_min_m),
+        width_max_m: width_max_m.unwrap_or(d.width_max_m),
+    };
+    rho.validate().map_err(to_py)?;
+    let mut out = Vec::with_capacity(n * 7);
+    rho.sample(seed, seq, n, &mut out);
+    to_numpy(py, &[n, 7], out)
+}
+
 /// Per-factor log-likelihoods (..., 3) = (success, margin, slip) of outcomes
 /// under head outputs (..., 6), as float64.
 #[pyfunction]
@@ -413,6 +445,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Acquisition>()?;
     m.add_class::<Mixture>()?;
     m.add_function(wrap_pyfunction!(sample_latents, m)?)?;
+    m.add_function(wrap_pyfunction!(sample_rho, m)?)?;
     m.add_function(wrap_pyfunction!(log_lik, m)?)?;
     m.add_function(wrap_pyfunction!(d_marg, m)?)?;
     m.add_function(wrap_pyfunction!(d_post, m)?)?;

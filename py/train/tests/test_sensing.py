@@ -32,13 +32,9 @@ REPO = Path(__file__).resolve().parents[3]
 BUNDLE = REPO / "tests" / "fixtures" / "bundle-tiny"
 
 
-def candidates(rng: np.random.Generator, n: int) -> np.ndarray:
-    """Top-down grasps inside configs/node.toml's rho (as tests/fixtures/bundle-tiny/generate.py)."""
-    t = rng.uniform([-0.08, -0.08, 0.01], [0.08, 0.08, 0.12], size=(n, 3))
-    half = np.pi * rng.uniform(size=n)
-    r = np.stack([np.pi * np.cos(half), np.pi * np.sin(half), np.zeros(n)], axis=1)
-    w = rng.uniform(0.02, 0.08, size=(n, 1))
-    return np.concatenate([t, r, w], axis=1).astype(np.float32)
+def candidates(seq: int, n: int) -> np.ndarray:
+    """n grasps from configs/node.toml's rho, drawn by the node's own sampler (decision ``seq``)."""
+    return np.asarray(ob.sample_rho(n, 0, seq))
 
 
 def random_views(seed: int, v: int = 8) -> torch.Tensor:
@@ -54,7 +50,7 @@ def test_ambiguity_is_the_mean_of_the_rust_mixture_variance() -> None:
     rng = np.random.default_rng(3)
     mu = (0.5 * rng.standard_normal(64)).astype(np.float32)
     lv = np.full(64, -2.0, dtype=np.float32)
-    acts = candidates(rng, 8)
+    acts = candidates(3, 8)
     mix = head.mixture(mu, lv, acts, 16, 0, 5)
     assert ambiguity(head, mu, lv, acts, 16, 0, 5) == float(np.mean(np.asarray(mix.v, dtype=np.float64)))
     assert (mc_stream(7, SELECTION_DRAW), mc_stream(7, SCORING_DRAW)) == (14, 15)
@@ -67,14 +63,15 @@ def test_ig_not_clipped() -> None:
     is meaningful and must not be clipped, fusing a poor view can worsen the predictive spread.
 
     The fixture encoder and head, one seeded scene (views from torch seed 0,
-    candidates from numpy seed 0): fusing ring view 4 with view 0 raises U (measured
-    IG -1.9e-4 and -2.1e-4 on K = 1024 streams, U(o_0) ~ 0.15). The
+    candidates from the node's rho, seed 0, decision 0): fusing ring view 4 with view 0
+    raises U (measured IG -1.5e-4, -1.8e-4 and -1.8e-4 on K = 1024 streams,
+    U(o_0) ~ 0.12). The
     gain is negative on three independent K = 1024 estimates (so it is not
     Monte-Carlo noise) and ig_true returns it as it is.
     """
     enc, head = load_encoder(BUNDLE), ob.Head.load(BUNDLE)
     la = encode_lookahead(enc, random_views(0), first=0)
-    acts = candidates(np.random.default_rng(0), 8)
+    acts = candidates(0, 8)
     gains = []
     for stream in (101, 102, 103):
         u0, u = scene_ambiguities(

@@ -43,6 +43,7 @@ from outcome_bottleneck._native import (
     fma_peak_gflops,
     log_lik,
     sample_latents,
+    sample_rho,
 )
 
 __all__ = [
@@ -73,5 +74,6 @@ __all__ = [
     "fma_peak_gflops",
     "log_lik",
     "sample_latents",
+    "sample_rho",
 ]
 # END gen_surface reexports

@@ -144,6 +144,16 @@ class Acquisition:
     def best_viewpoint(self, mu: _Float, logvar: _Float) -> int: ...
 
 def sample_latents(mu: _Float, logvar: _Float, k: int, seed: int, stream: int = 0) -> _F32: ...
+def sample_rho(
+    n: int,
+    seed: int,
+    seq: int,
+    translation_min_m: Sequence[float] | None = None,
+    translation_max_m: Sequence[float] | None = None,
+    rotation: str = "top-down",
+    width_min_m: float | None = None,
+    width_max_m: float | None = None,
+) -> _F32: ...
 def log_lik(
     outputs: _Float, success: npt.NDArray[np.bool_], margin: _Float, slip: _Float
 ) -> npt.NDArray[np.float64]: ...
@@ -180,5 +190,6 @@ __all__ = [
     "fma_peak_gflops",
     "log_lik",
     "sample_latents",
+    "sample_rho",
 ]
 # END gen_surface all

@@ -2,7 +2,7 @@
 
 ``[gripper_family]`` in a sim config (:class:`obsim.config.GripperFamilyConfig`) describes K
 grippers by a ``[min, max]`` range per component of the descriptor g
-(:data:`obsim.config.GRIPPER_DESCRIPTOR`: opening, pad width, pad height, finger depth, grip force,
+(:data:`obdata.dataset.GRIPPER_DESCRIPTOR`: opening, pad width, pad height, finger depth, grip force,
 pad friction). Member 0 is the configuration's ``gripper`` file itself (its g inside the ranges,
 checked by :func:`obsim.config.load_config`, pad friction
 :data:`obsim.config.DEFAULT_PAD_FRICTION`); member ``k >= 1`` draws its six components, in
@@ -121,9 +121,9 @@ def member_toml(cfg: SimConfig, k: int, g: GripperGeometry) -> str:
 
 def json_str(s: str) -> str:
     """A TOML basic string (JSON's escaping is valid TOML)."""
-    import json
+    from obdata import jsonfloat
 
-    return json.dumps(s)
+    return jsonfloat.dumps(s)
 
 
 def write_member_files(cfg: SimConfig, directory: str | Path) -> list[Path]:
