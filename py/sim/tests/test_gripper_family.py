@@ -61,8 +61,8 @@ def test_family_config_parses(family_config: SimConfig) -> None:
     assert fam is not None and fam.members == 5 and fam.sampling == "cycle"
     assert tuple(fam.ranges) == GRIPPER_DESCRIPTOR
     assert fam.ranges["max_grip_force_n"] == (8.0, 40.0)
-    # each gripper gets 120 / 20 / 40 / 60 scenes
-    assert family_config.dataset.folds == {"train": 600, "val": 100, "cal": 200, "test": 300}
+    # each gripper gets 600 / 50 / 100 / 100 scenes
+    assert family_config.dataset.folds == {"train": 3000, "val": 250, "cal": 500, "test": 500}
     assert family_config.camera.width <= 96 and family_config.proposal.candidates == 8
     d = family_config.to_dict()
     assert d["gripper_family"]["ranges"]["pad_friction"] == [0.1, 1.0]
@@ -281,7 +281,7 @@ def test_analytic_tier_and_simulator_use_the_same_gripper(family_config: SimConf
 def test_generate_and_report_a_few_family_scenes(tmp_path: Path) -> None:
     cfg_path = _variant(
         tmp_path,
-        "folds = { train = 600, val = 100, cal = 200, test = 300 }\nshard_size = 20",
+        "folds = { train = 3000, val = 250, cal = 500, test = 500 }\nshard_size = 20",
         "folds = { train = 3, val = 2, cal = 0, test = 0 }\nshard_size = 2",
     )
     cfg = load_config(cfg_path)

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from obdata.dataset import GRIPPER_DESCRIPTOR
+
 FOLD_INDEX = {"train": 0, "val": 1, "cal": 2, "test": 3}
 
 
@@ -93,7 +95,7 @@ def write_dataset(
 
 
 #: A two-member gripper family (the descriptor of docs/sim.md, "Gripper family").
-NAMES = ("max_opening_m", "pad_width_m", "pad_height_m", "finger_depth_m", "max_grip_force_n", "pad_friction")
+NAMES = GRIPPER_DESCRIPTOR
 MEMBERS = np.array([[0.08, 0.022, 0.018, 0.045, 20.0, 0.1], [0.05, 0.03, 0.02, 0.03, 40.0, 0.9]], np.float32)
 
 
@@ -109,7 +111,8 @@ def write_family_dataset(root: Path, sizes: dict[str, int]) -> Path:
         gid = (np.arange(n) % 2).astype(np.int16)
         rng = np.random.default_rng(100 + f)
         p1 = rng.random((n, 4)) < 0.9
-        arr["success"] = np.where(gid[:, None] == 1, p1 | (arr["success"] == 1), arr["success"]).astype(np.uint8)
+        lifted = p1 | (arr["success"] == 1)
+        arr["success"] = np.where(gid[:, None] == 1, lifted, arr["success"]).astype(np.uint8)
         arr["gripper"], arr["gripper_id"] = MEMBERS[gid], gid
         write_npz(root / name / "shard-00000.npz", arr, compress=False)
     write_manifest(

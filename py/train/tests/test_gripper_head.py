@@ -10,10 +10,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from obdata.dataset import GRIPPER_DESCRIPTOR
 from obtrain.config import HeadConfig, config_hash
 from obtrain.export import export_head, fresh_head, load_head_bundle
 
-NAMES = ("max_opening_m", "pad_width_m", "pad_height_m", "finger_depth_m", "max_grip_force_n", "pad_friction")
+NAMES = GRIPPER_DESCRIPTOR
 
 
 def test_a_head_of_one_gripper_records_what_it_did_before() -> None:

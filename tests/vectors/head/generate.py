@@ -35,20 +35,13 @@ from pathlib import Path
 import torch
 from safetensors.torch import save_file
 
+from obdata.dataset import GRIPPER_DESCRIPTOR
 from obtrain.config import HeadConfig, config_hash
 from obtrain.distributions import success_moments
 from obtrain.export import export_head, fresh_head, write_manifest
 
 HERE = Path(__file__).resolve().parent
-#: The gripper descriptor's components (the wrench crate's gripper::DESCRIPTOR; docs/wrench.md).
-GRIPPER_NAMES = (
-    "max_opening_m",
-    "pad_width_m",
-    "pad_height_m",
-    "finger_depth_m",
-    "max_grip_force_n",
-    "pad_friction",
-)
+GRIPPER_NAMES = GRIPPER_DESCRIPTOR  # the descriptor of the dataset and the head (obdata.dataset)
 
 #: name -> (config, seed); at least three random heads, d in {16, 32, 64}, one non-default layer list.
 CASES: dict[str, tuple[HeadConfig, int]] = {

@@ -59,6 +59,21 @@ median is the object's contact material's (``scene.material_friction``, ``materi
 manifest's objects). Readers refuse other versions; synthetic and hand-made sets carry none."""
 
 FOLDS = ("train", "val", "cal", "test")
+GRIPPER_DESCRIPTOR = (
+    "max_opening_m",
+    "pad_width_m",
+    "pad_height_m",
+    "finger_depth_m",
+    "max_grip_force_n",
+    "pad_friction",
+)
+"""The gripper descriptor g of the ``gripper`` key (issue 19), in order: largest opening (m), pad
+width ``2 pad_half_width_m`` (m), pad height ``2 pad_half_height_m`` (m), finger depth
+``jaw_depth_m`` (m), grip-force bound (N), the pads' sliding friction coefficient (1). The contract
+shared by the corpus (obsim), the head (``HeadConfig.gripper_names``, head.json ``gripper.names``)
+and docs/dataset.md."""
+GRIPPER_DESCRIPTOR_UNITS = ("m", "m", "m", "m", "N", "1")
+"""Units of :data:`GRIPPER_DESCRIPTOR`, component by component."""
 PER_SHARD_KEYS = ("cam_K", "cam_T")
 """Keys stored once per shard (not stacked over scenes)."""
 LABEL_KEYS = ("state", "actions", "success", "slip", "margin", "executable", "weight")
@@ -438,6 +453,8 @@ def load_dataset(root: str | Path, folds: tuple[str, ...] = FOLDS, fold_type: ty
 __all__ = [
     "CORPUS_VERSION",
     "FOLDS",
+    "GRIPPER_DESCRIPTOR",
+    "GRIPPER_DESCRIPTOR_UNITS",
     "LABEL_KEYS",
     "MANIFEST",
     "PER_SHARD_KEYS",

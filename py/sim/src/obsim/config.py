@@ -19,25 +19,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from obdata.dataset import GRIPPER_DESCRIPTOR as GRIPPER_DESCRIPTOR  # re-exported: the contract's owner
+from obdata.dataset import GRIPPER_DESCRIPTOR_UNITS as GRIPPER_DESCRIPTOR_UNITS
 from obsim.objects import MATERIALS
 
 FOLD_NAMES = ("train", "val", "cal", "test")
 """The dataset folds of docs/dataset.md, in order (train/validation/calibration/test)."""
 
-GRIPPER_DESCRIPTOR = (
-    "max_opening_m",
-    "pad_width_m",
-    "pad_height_m",
-    "finger_depth_m",
-    "max_grip_force_n",
-    "pad_friction",
-)
-"""The gripper descriptor g (issue 19), in order: largest opening (m), pad width ``2
-pad_half_width_m`` (m), pad height ``2 pad_half_height_m`` (m), finger depth ``jaw_depth_m`` (m),
-grip-force bound (N), the pads' sliding friction coefficient (1). The contract shared with the
-head (``HeadConfig.gripper_names``) and the shards' ``gripper`` key (docs/dataset.md)."""
-GRIPPER_DESCRIPTOR_UNITS = ("m", "m", "m", "m", "N", "1")
-"""Units of :data:`GRIPPER_DESCRIPTOR`, component by component."""
 DEFAULT_PAD_FRICTION = 0.1
 """The pads' sliding friction in the MJCF (:func:`obsim.gripper.gripper_mjcf`): a gripper file's
 ``pad_friction`` (the wrench crate's format has no such key)."""
