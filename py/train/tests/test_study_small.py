@@ -46,8 +46,8 @@ EXPS = ("E1", "E2", "E3", "E4", "E5", "E6", "E7", "E8", "E9")
 def test_parse_experiments_and_unknown_ids() -> None:
     assert parse_experiments("e1, E3") == ["E1", "E3"]
     assert parse_experiments("all") == list(EXPERIMENTS)
-    with pytest.raises(UnknownExperimentError, match="E10"):
-        parse_experiments("E1,E10")
+    with pytest.raises(UnknownExperimentError, match="E11"):
+        parse_experiments("E1,E11")
 
 
 def test_missing_module_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
