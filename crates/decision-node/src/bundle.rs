@@ -94,6 +94,77 @@ pub struct Bundle {
 }
 
 impl Bundle {
+    /// Gives the head the gripper the node decides for (issue 19): `node.gripper_descriptor` when
+    /// set (a replayed config), else the descriptor of the gripper file `node.gripper`, which is
+    /// then recorded in `node.gripper_descriptor` (so `/ob/config` logs g).
+    ///
+    /// # Errors
+    /// [`Error::ConfigField`] naming `config_file` and `node.gripper` when the head is conditioned
+    /// on the gripper and none is given, or is of one gripper and one is given; the gripper file's
+    /// own errors (file and field); a component outside the family the head was trained on, naming
+    /// the gripper file and the component (`gripper.max_grip_force_n`, ...).
+    pub fn apply_gripper(&mut self, cfg: &mut crate::config::NodeConfig, config_file: &Path) -> Result<()> {
+        let n = &mut cfg.node;
+        let field =
+            |reason: String| Error::ConfigField { file: config_file.into(), field: "node.gripper".into(), reason };
+        let Some(spec) = self.head.spec().gripper.clone() else {
+            if !n.gripper.as_os_str().is_empty() || n.gripper_descriptor.is_some() {
+                return Err(field(format!(
+                    "the bundle's head is of one gripper ({} has no gripper block: it decides for the gripper it \
+                     was trained on); remove node.gripper",
+                    self.dir.join("head.json").display()
+                )));
+            }
+            return Ok(());
+        };
+        let (g, source) = match (&n.gripper_descriptor, n.gripper.as_os_str().is_empty()) {
+            (Some(g), _) => (g.clone(), config_file.to_path_buf()),
+            (None, true) => {
+                return Err(field(format!(
+                    "the bundle's head is conditioned on the gripper (head.json gripper: {}); name the gripper \
+                     file of the hand",
+                    spec.names.join(", ")
+                )));
+            }
+            (None, false) => {
+                let grip = wrench::GripperConfig::load(&n.gripper).map_err(|e| Error::ConfigField {
+                    file: n.gripper.clone(),
+                    field: "gripper".into(),
+                    reason: e.to_string(),
+                })?;
+                if spec.names.iter().map(String::as_str).ne(wrench::gripper::DESCRIPTOR) {
+                    return Err(Error::BundleField {
+                        file: self.dir.join("head.json"),
+                        field: "gripper.names".into(),
+                        reason: format!(
+                            "{:?} is not the gripper descriptor {:?} a gripper file gives",
+                            spec.names,
+                            wrench::gripper::DESCRIPTOR
+                        ),
+                    });
+                }
+                (grip.descriptor().iter().map(|&x| x as f32).collect(), n.gripper.clone())
+            }
+        };
+        self.head.set_gripper(&g).map_err(|e| match e {
+            outcome_head::Error::GripperOutOfRange { field: name, value, min, max } => Error::ConfigField {
+                file: source.clone(),
+                field: format!("gripper.{name}"),
+                reason: format!(
+                    "{value} is outside the family the bundle's head was trained on [{min}, {max}] ({})",
+                    self.dir.join("head.json").display()
+                ),
+            },
+            other => Error::ConfigField {
+                file: source.clone(),
+                field: "node.gripper_descriptor".into(),
+                reason: other.to_string(),
+            },
+        })?;
+        n.gripper_descriptor = Some(g);
+        Ok(())
+    }
+
     /// Loads `dir`, with the calibration at `calibration` (default
     /// `dir/calibration.json`).
     ///

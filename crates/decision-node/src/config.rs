@@ -104,6 +104,20 @@ pub struct NodeSection {
     /// When the queue is full the decision thread waits for room (never
     /// drops a record) and counts the wait (`log_queue_blocked`).
     pub log_queue: usize,
+    /// The gripper file (the wrench crate's format, e.g. `configs/gripper.toml`) of the hand the
+    /// node decides for: required by a bundle whose head is conditioned on the gripper (head.json
+    /// `gripper`), refused by one of one gripper. Empty: none.
+    #[serde(skip_serializing_if = "path_is_empty")]
+    pub gripper: PathBuf,
+    /// The gripper descriptor g the head decides for (head.json `gripper.names` order), resolved
+    /// from `gripper` at start (`Bundle::apply_gripper`) and logged in `/ob/config`, so a replay
+    /// needs no gripper file; given by hand it is used as it is.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gripper_descriptor: Option<Vec<f32>>,
+}
+
+fn path_is_empty(p: &Path) -> bool {
+    p.as_os_str().is_empty()
 }
 
 impl Default for NodeSection {
@@ -119,6 +133,8 @@ impl Default for NodeSection {
             decision_memory: 4096,
             buffer: 256,
             log_queue: 256,
+            gripper: PathBuf::new(),
+            gripper_descriptor: None,
         }
     }
 }

@@ -198,8 +198,10 @@ fn real_main() -> Result<ExitCode> {
             }
             cfg.node.spin |= spin;
             cfg.validate(&cfg_name)?;
-            let bundle = Bundle::load(&bundle, calibration.as_deref())
+            let mut bundle = Bundle::load(&bundle, calibration.as_deref())
                 .with_context(|| format!("refusing bundle {}", bundle.display()))?;
+            // a head conditioned on the gripper decides for the node's gripper (issue 19)
+            bundle.apply_gripper(&mut cfg, &cfg_name).with_context(|| format!("refusing {}", cfg_name.display()))?;
             // `decision.tau_u = "bundle"` needs the bundle's sensing.json: refused before serving.
             cfg.clone().resolve(&bundle).with_context(|| format!("refusing {}", cfg_name.display()))?;
             serve(&bundle, cfg, ServeOptions { stop: None, announce: true, collect_latencies: false })?;
@@ -245,9 +247,11 @@ fn real_main() -> Result<ExitCode> {
         }
         Command::Bench { bundle, config, k, n_a, n, ipc_n, threads, spin, json } => {
             quiet_iceoryx();
-            let cfg = load_config(config.as_ref())?;
-            let bundle =
+            let mut cfg = load_config(config.as_ref())?;
+            let mut bundle =
                 Bundle::load(&bundle, None).with_context(|| format!("refusing bundle {}", bundle.display()))?;
+            let cfg_name = config.clone().unwrap_or_else(|| PathBuf::from("(default config)"));
+            bundle.apply_gripper(&mut cfg, &cfg_name).with_context(|| format!("refusing {}", cfg_name.display()))?;
             let report = bench(&bundle, &cfg, &BenchOptions { k, n_a, n, threads, ipc_n, spin })?;
             if json {
                 println!("{report}");

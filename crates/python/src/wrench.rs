@@ -62,6 +62,7 @@ impl Gripper {
         d.set_item("jaw_depth_m", g.jaw_depth_m)?;
         d.set_item("finger_thickness_m", g.finger_thickness_m)?;
         d.set_item("max_grip_force_n", g.max_grip_force_n)?;
+        d.set_item("pad_friction", g.pad_friction)?;
         d.set_item("patch_rows", g.patch_rows)?;
         d.set_item("patch_cols", g.patch_cols)?;
         d.set_item("pad_compliance_m", g.pad_compliance_m)?;

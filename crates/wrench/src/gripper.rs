@@ -24,6 +24,9 @@ pub struct GripperConfig {
     pub finger_thickness_m: f64,
     /// Bound on the total normal force of the jaws, newtons.
     pub max_grip_force_n: f64,
+    /// Sliding friction coefficient of the pads (optional key, default [`DEFAULT_PAD_FRICTION`]);
+    /// MuJoCo's contact takes the larger of it and the object's (docs/sim.md, "Gripper family").
+    pub pad_friction: f64,
     /// Rays per pad along `y`.
     pub patch_rows: usize,
     /// Rays per pad along `z`.
@@ -38,6 +41,16 @@ pub struct GripperConfig {
 
 /// Largest patch grid side accepted from a config.
 pub const MAX_PATCH_SIDE: usize = 16;
+
+/// The pads' friction of a gripper file without `pad_friction` (the MJCF pads' 0.1).
+pub const DEFAULT_PAD_FRICTION: f64 = 0.1;
+
+/// The gripper descriptor g that conditions the outcome head (issue 19), in order, with units:
+/// largest opening (m), pad width `2 pad_half_width_m` (m), pad height `2 pad_half_height_m` (m),
+/// finger depth `jaw_depth_m` (m), grip-force bound (N), pad friction (1). The same names as
+/// head.json's `gripper.names` and the dataset's `gripper` key (obdata.dataset.GRIPPER_DESCRIPTOR).
+pub const DESCRIPTOR: [&str; 6] =
+    ["max_opening_m", "pad_width_m", "pad_height_m", "finger_depth_m", "max_grip_force_n", "pad_friction"];
 
 impl GripperConfig {
     /// Reads and validates a gripper config file.
@@ -66,6 +79,11 @@ impl GripperConfig {
             jaw_depth_m: r.positive("gripper", "jaw_depth_m")?,
             finger_thickness_m: r.positive("gripper", "finger_thickness_m")?,
             max_grip_force_n: r.positive("gripper", "max_grip_force_n")?,
+            pad_friction: if r.has("gripper", "pad_friction") {
+                r.positive("gripper", "pad_friction")?
+            } else {
+                DEFAULT_PAD_FRICTION
+            },
             patch_rows: r.count("contact", "patch_rows")?,
             patch_cols: r.count("contact", "patch_cols")?,
             pad_compliance_m: r.positive("contact", "pad_compliance_m")?,
@@ -107,6 +125,18 @@ impl GripperConfig {
         Ok(g)
     }
 
+    /// The gripper descriptor g ([`DESCRIPTOR`] order).
+    pub fn descriptor(&self) -> [f64; 6] {
+        [
+            self.max_opening_m,
+            2.0 * self.pad_half_width_m,
+            2.0 * self.pad_half_height_m,
+            self.jaw_depth_m,
+            self.max_grip_force_n,
+            self.pad_friction,
+        ]
+    }
+
     /// The config file of this repository, `configs/gripper.toml`, found from
     /// this crate's manifest directory at build time.
     pub fn repository_default_path() -> PathBuf {
@@ -131,6 +161,7 @@ const KNOWN: [(&str, &[&str]); 3] = [
             "jaw_depth_m",
             "finger_thickness_m",
             "max_grip_force_n",
+            "pad_friction",
         ],
     ),
     ("contact", &["patch_rows", "patch_cols", "pad_compliance_m"]),
@@ -169,6 +200,10 @@ impl Reader {
             .and_then(|v| v.as_table())
             .ok_or_else(|| self.invalid(section, key, format!("missing table [{section}]")))?;
         sec.get(key).ok_or_else(|| self.invalid(section, key, String::from("missing")))
+    }
+
+    fn has(&self, section: &str, key: &str) -> bool {
+        self.table.get(section).and_then(|v| v.as_table()).is_some_and(|t| t.contains_key(key))
     }
 
     fn string(&self, section: &str, key: &str) -> Result<String, Error> {

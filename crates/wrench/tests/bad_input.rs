@@ -140,3 +140,20 @@ fn repository_config_loads() {
     assert_eq!((g.patch_rows, g.patch_cols), (3, 3));
     assert_eq!(g.max_grip_force_n, 20.0);
 }
+
+#[test]
+fn pad_friction_is_optional_and_the_descriptor_follows_the_file() {
+    // issue 19: the gripper descriptor g, in wrench::gripper::DESCRIPTOR order
+    let g = gripper();
+    assert_eq!(g.pad_friction, wrench::gripper::DEFAULT_PAD_FRICTION);
+    assert_eq!(g.descriptor(), [0.08, 0.022, 0.018, 0.045, 20.0, 0.1]);
+    assert_eq!(wrench::gripper::DESCRIPTOR[5], "pad_friction");
+    let text = config_text().replace("max_grip_force_n = 20.0", "max_grip_force_n = 20.0\npad_friction = 0.8");
+    let rubber = GripperConfig::parse(&text, Path::new("rubber.toml")).unwrap();
+    assert_eq!(rubber.descriptor()[5], 0.8);
+    let bad = config_text().replace("max_grip_force_n = 20.0", "max_grip_force_n = 20.0\npad_friction = -1");
+    match GripperConfig::parse(&bad, Path::new("bad.toml")) {
+        Err(Error::InvalidConfig { field, .. }) => assert_eq!(field, "gripper.pad_friction"),
+        other => panic!("{other:?}"),
+    }
+}

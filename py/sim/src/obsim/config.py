@@ -28,7 +28,7 @@ FOLD_NAMES = ("train", "val", "cal", "test")
 
 DEFAULT_PAD_FRICTION = 0.1
 """The pads' sliding friction in the MJCF (:func:`obsim.gripper.gripper_mjcf`): a gripper file's
-``pad_friction`` (the wrench crate's format has no such key)."""
+``pad_friction`` (the optional key of the wrench crate's format; this is its default)."""
 GRIPPER_SAMPLING = ("cycle", "uniform")
 """``[gripper_family] sampling``: member = global scene index mod K, or drawn per scene."""
 
@@ -469,13 +469,13 @@ class GripperGeometry:
         )
 
 
-def load_gripper_geometry(path: str | Path, pad_friction: float = DEFAULT_PAD_FRICTION) -> GripperGeometry:
+def load_gripper_geometry(path: str | Path, pad_friction: float | None = None) -> GripperGeometry:
     """The finger geometry of the gripper file shared with the wrench crate, read by the crate's own
     parser (``outcome_bottleneck.wrench.Gripper.load``: every key required and checked, unknown
     tables and keys refused), so that the simulator and the analytic tier cannot read one file two
     ways. A file the crate refuses raises :class:`ConfigError` with its message (file and field).
-    ``pad_friction``: the pads' friction (the crate's format has none; a family member's comes from
-    the corpus's ``gripper_family``, :mod:`obsim.family`)."""
+    ``pad_friction``: the pads' friction if given, else the file's (the optional ``[gripper]
+    pad_friction``, default 0.1, the MJCF pads')."""
     from outcome_bottleneck import wrench
 
     try:
@@ -483,4 +483,5 @@ def load_gripper_geometry(path: str | Path, pad_friction: float = DEFAULT_PAD_FR
     except wrench.WrenchError as e:
         raise ConfigError(str(e)) from None
     names = [f.name for f in fields(GripperGeometry) if f.name != "pad_friction"]
-    return GripperGeometry(**{n: float(g[n]) for n in names}, pad_friction=float(pad_friction))
+    mu = float(g["pad_friction"]) if pad_friction is None else float(pad_friction)
+    return GripperGeometry(**{n: float(g[n]) for n in names}, pad_friction=mu)

@@ -94,8 +94,7 @@ def member_toml(cfg: SimConfig, k: int, g: GripperGeometry) -> str:
         [
             f"# Member {k} of a gripper family ([gripper_family] of the sim config, obsim.family);",
             "# written by obsim generate, read by the wrench crate's parser for both tiers.",
-            f"# pad_friction = {_num(g.pad_friction)} (the MJCF pads' sliding friction; not a key of this",
-            "# format: the manifest's gripper_family.members holds it).",
+            "# pad_friction: the MJCF pads' sliding friction (the contact takes max(object mu, it)).",
             "",
             "[gripper]",
             f"name = {json_str(name)}",
@@ -105,6 +104,7 @@ def member_toml(cfg: SimConfig, k: int, g: GripperGeometry) -> str:
             f"jaw_depth_m = {_num(g.jaw_depth_m)}",
             f"finger_thickness_m = {_num(g.finger_thickness_m)}",
             f"max_grip_force_n = {_num(g.max_grip_force_n)}",
+            f"pad_friction = {_num(g.pad_friction)}",
             "",
             "[contact]",
             f"patch_rows = {int(base['patch_rows'])}",
