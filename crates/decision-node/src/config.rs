@@ -332,7 +332,10 @@ impl Default for RhoSection {
         Self {
             translation_min_m: r.translation_min_m,
             translation_max_m: r.translation_max_m,
-            rotation: RhoRotation::TopDown,
+            rotation: match r.rotation {
+                outcome_head::RhoRotation::TopDown => RhoRotation::TopDown,
+                outcome_head::RhoRotation::Uniform => RhoRotation::Uniform,
+            },
             width_min_m: r.width_min_m,
             width_max_m: r.width_max_m,
         }

@@ -178,11 +178,19 @@ pub fn replay(log: &LogContents, bundle: &Bundle, threads: usize) -> Result<Repl
     }
     let mut cfg = cfg;
     cfg.node.threads = threads.clamp(1, 64);
-    // A head conditioned on the gripper decides for the logged descriptor (no gripper file needed).
-    let mut bundle = bundle.clone();
-    bundle.apply_gripper(&mut cfg, std::path::Path::new("(the log's /ob/config)"))?;
+    // A head conditioned on the gripper decides for the logged descriptor (no gripper file needed);
+    // only then is the bundle copied to give its head that gripper.
+    let with_gripper;
+    let bundle = if bundle.head.spec().gripper.is_some() || cfg.node.gripper_descriptor.is_some() {
+        let mut b = bundle.clone();
+        b.apply_gripper(&mut cfg, std::path::Path::new("(the log's /ob/config)"))?;
+        with_gripper = b;
+        &with_gripper
+    } else {
+        bundle
+    };
     // The serving loop's own code: a session whose entries are kept, not logged.
-    let mut session = Session::collecting(Engine::new(&bundle, cfg)?);
+    let mut session = Session::collecting(Engine::new(bundle, cfg)?);
     let mut no_publish = |_m: crate::msg::DecisionMsg| -> Result<()> { Ok(()) };
 
     // Feed the inputs in file order; collect the expected outputs.

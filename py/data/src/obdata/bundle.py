@@ -35,6 +35,14 @@ def write_manifest(out_dir: Path, dataset_manifest_hash: str | None = None) -> d
     return manifest
 
 
+def refresh_manifest(out_dir: Path) -> dict[str, Any]:
+    """Re-hashes a bundle after a step added or changed a file (calibrate, acquisition,
+    sense-threshold), keeping the dataset hash the manifest recorded (None without a manifest)."""
+    old = Path(out_dir) / MANIFEST
+    dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
+    return write_manifest(out_dir, dataset_hash)
+
+
 def read_manifest(bundle: Path, verify: bool = True) -> dict[str, Any]:
     """``manifest.json`` of a bundle; with ``verify`` every listed file must exist with its sha256."""
     path = Path(bundle) / MANIFEST
@@ -64,4 +72,12 @@ def bundle_hash(out_dir: Path) -> str:
     return hashlib.sha256("\n".join(lines).encode()).hexdigest()
 
 
-__all__ = ["BUNDLE_CORE", "MANIFEST", "BundleError", "bundle_hash", "read_manifest", "write_manifest"]
+__all__ = [
+    "BUNDLE_CORE",
+    "MANIFEST",
+    "BundleError",
+    "bundle_hash",
+    "read_manifest",
+    "refresh_manifest",
+    "write_manifest",
+]

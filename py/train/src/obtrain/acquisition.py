@@ -18,7 +18,7 @@ of each epoch from ``torch.Generator().manual_seed(seed + 1 + epoch)``.
 
 Files: ``acquisition.safetensors`` (f32, torch ``Linear`` layout,
 ``layers.{i}.weight/bias``, ``out.weight/bias``) and ``acquisition.json``;
-``manifest.json`` is refreshed by :func:`obtrain.export.write_manifest` (the
+``manifest.json`` is refreshed by :func:`obdata.bundle.refresh_manifest` (the
 dataset hash of the bundle is kept). Inference is the Rust crate's
 (``outcome_bottleneck.Acquisition``); :func:`load_acquisition_torch` is the
 training-side reference the bindings are checked against.
@@ -41,10 +41,10 @@ from torch import nn
 
 import outcome_bottleneck as ob
 from obdata import jsonfloat
+from obdata.bundle import refresh_manifest
 from obtrain.config import ConfigError, config_hash, read_toml, table_to_dataclass
 from obtrain.data import load_dataset
 from obtrain.encoder import load_encoder
-from obtrain.export import MANIFEST, write_manifest
 from obtrain.sensing import SELECTION_DRAW, Lookahead, fold_ambiguities, ig_true, lookahead_fold
 
 ACQUISITION_SCHEMA_VERSION = 1
@@ -158,9 +158,7 @@ def export_acquisition(
     save_file(tensors, str(bundle / ACQ_TENSORS))
     spec = acquisition_spec(net, chash, first_view)
     (bundle / ACQ_SPEC).write_text(jsonfloat.dumps(spec, indent=2) + "\n")
-    old = bundle / MANIFEST
-    dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
-    return write_manifest(bundle, dataset_hash)
+    return refresh_manifest(bundle)
 
 
 def load_acquisition_torch(bundle: Path) -> AcquisitionNet:

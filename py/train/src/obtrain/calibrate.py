@@ -18,7 +18,6 @@ manifest is refreshed to include it.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +25,9 @@ import numpy.typing as npt
 
 import outcome_bottleneck as ob
 import outcome_bottleneck.conformal
+from obdata.bundle import bundle_hash, refresh_manifest
 from obtrain.data import Fold, load_dataset
 from obtrain.encoder import load_encoder
-from obtrain.export import MANIFEST, bundle_hash, write_manifest
 from obtrain.score import chosen_pairs, encode_fold, score_fold
 
 PROTOCOLS = ("one-per-scene", "all-pairs", "selected-action")
@@ -92,7 +91,5 @@ def calibrate_bundle(
     cal = calibration_from_scores(s, fold, alpha, protocol, seed)
     cal = cal.with_bundle_hash(bundle_hash(bundle))
     cal.write(bundle / "calibration.json")
-    old = bundle / MANIFEST
-    dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
-    write_manifest(bundle, dataset_hash)
+    refresh_manifest(bundle)
     return cal

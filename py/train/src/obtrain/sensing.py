@@ -308,9 +308,8 @@ def write_sensing_record(bundle: Path, result: dict[str, Any]) -> dict[str, Any]
     head and encoder it was computed with) and refreshes ``manifest.json`` (its dataset hash kept, as
     ``obtrain calibrate`` and ``obtrain acquisition`` do). A node whose config says
     ``tau_u = "bundle"`` takes ``decision.tau_u`` from this file. Returns the record."""
-    import json
 
-    from obtrain.export import MANIFEST, bundle_hash, write_manifest
+    from obdata.bundle import bundle_hash, refresh_manifest
 
     tau_u = float(result["tau_u"])
     if not (np.isfinite(tau_u) and tau_u >= 0.0):
@@ -329,9 +328,7 @@ def write_sensing_record(bundle: Path, result: dict[str, Any]) -> dict[str, Any]
         "bundle_hash": bundle_hash(bundle),
     }
     (bundle / SENSING_JSON).write_text(jsonfloat.dumps(record, indent=2, sort_keys=True) + "\n")
-    old = bundle / MANIFEST
-    dataset_hash = json.loads(old.read_text()).get("dataset_manifest_hash") if old.is_file() else None
-    write_manifest(bundle, dataset_hash)
+    refresh_manifest(bundle)
     return record
 
 
