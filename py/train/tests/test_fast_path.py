@@ -66,6 +66,22 @@ def test_autocast_auto_resolves_per_cpu_and_encoder(
     assert record["isa"]["native_bf16"] is native
 
 
+def test_resnet18_on_tiny_views_trains_in_fp32_on_a_cpu() -> None:
+    # torch's CPU bf16 convolution backward returns garbage weight gradients where a stride-2 3x3
+    # convolution sees a 1x1 input (resnet18 on views of 16 px or less): auto picks fp32 there,
+    # an explicit bf16 is refused naming the key, and CUDA and 17 px keep bf16.
+    auto = FitConfig(model=ModelConfig(encoder="resnet18"), train=TrainConfig(autocast="auto"))
+    speed, record = resolve_speed(auto, CPU, _isa(True), view_shape=(4, 16, 16))
+    assert speed.autocast == "none" and "16 px" in record["autocast_reason"]
+    assert resolve_speed(auto, CPU, _isa(True), view_shape=(4, 17, 40))[0].autocast == "bf16"
+    small = FitConfig(model=ModelConfig(encoder="small_cnn"), train=TrainConfig(autocast="auto"))
+    assert resolve_speed(small, CPU, _isa(True), view_shape=(4, 16, 16))[0].autocast == "bf16"
+    forced = FitConfig(model=ModelConfig(encoder="resnet18"), train=TrainConfig(autocast="bf16"))
+    with pytest.raises(ValueError, match=r"\[train\] autocast = 'bf16'.*12 px views"):
+        resolve_speed(forced, CPU, _isa(True), view_shape=(4, 12, 64))
+    assert resolve_speed(forced, CPU, _isa(True), view_shape=(4, 17, 17))[0].autocast == "bf16"
+
+
 def test_speed_keys_are_validated_with_file_and_key(tmp_path: Path) -> None:
     bad = tmp_path / "speed.toml"
     cases = {
@@ -124,10 +140,19 @@ def image_fold(name: str, scenes: int, views: int = 2, hw: int = 16, seed: int =
     )
 
 
+def image_dataset(hw: int = 16) -> Dataset:
+    folds = {"train": image_fold("train", 24, hw=hw, seed=0), "val": image_fold("val", 8, hw=hw, seed=1)}
+    return Dataset(root=Path("<memory>"), manifest={}, manifest_hash="test", folds=folds)
+
+
 @pytest.fixture(scope="module")
 def images() -> Dataset:
-    folds = {"train": image_fold("train", 24, seed=0), "val": image_fold("val", 8, seed=1)}
-    return Dataset(root=Path("<memory>"), manifest={}, manifest_hash="test", folds=folds)
+    return image_dataset()
+
+
+#: The view side of each encoder's fits: resnet18 trains in bf16 on a CPU from 17 px only
+#: (obtrain.fit.BF16_MIN_RESNET_SIDE).
+FIT_SIDE = {"small_cnn": 16, "resnet18": 32}
 
 
 def test_channels_last_assembly_is_the_same_values(images: Dataset) -> None:
@@ -154,19 +179,22 @@ def _run(ds: Dataset, cfg: FitConfig, out: Path) -> list[dict[str, Any]]:
 
 
 @pytest.mark.parametrize("encoder", ["small_cnn", "resnet18"])
-def test_fast_path_matches_the_old_path(images: Dataset, tmp_path: Path, encoder: str) -> None:
+def test_fast_path_matches_the_old_path(tmp_path: Path, encoder: str) -> None:
     # The same objective, batches and eps: in fp32 the fast path's layout and kernels differ from
-    # the old path's only in float summation order (the rate R, whose gradient is tiny early on,
-    # amplifies it most under Adam's normalisation). bf16 autocast (the loss stays fp32) moves the
-    # loss and the distortions by well under 1% on this fit; the rate R of this tiny ResNet fit
+    # the old path's only in float summation order, which Adam's normalisation amplifies most in the
+    # rate R (its gradient is tiny early on): on the 32 px ResNet fit, measured over the oneDNN
+    # AMX, avx512_core_bf16 and AVX2 kernels and torch's native convolutions, the two paths differ
+    # by up to 1.3e-4 in D_succ and 2.7% in R after 3 steps. bf16 autocast (the loss stays fp32)
+    # moves the loss and the distortions by under 0.1% there; the rate R of this tiny ResNet fit
     # (BatchNorm over 16 images) is chaotic between any two precisions, so it is compared in fp32 only.
+    images = image_dataset(FIT_SIDE[encoder])
     old = _run(images, _cfg(encoder, **OLD_PATH, autocast="none"), tmp_path / "old")
     fp32 = _run(images, _cfg(encoder, autocast="none"), tmp_path / "fp32")
     bf16 = _run(images, _cfg(encoder, autocast="bf16"), tmp_path / "bf16")
     for a, b, c in zip(old, fp32, bf16, strict=True):
         for key in ("train_loss", "train_D_succ", "val_D_succ"):
-            assert b[key] == pytest.approx(a[key], rel=1e-4), (key, a[key], b[key])
-        assert b["train_R"] == pytest.approx(a["train_R"], rel=5e-3), (a["train_R"], b["train_R"])
+            assert b[key] == pytest.approx(a[key], rel=1e-3), (key, a[key], b[key])
+        assert b["train_R"] == pytest.approx(a["train_R"], rel=5e-2), (a["train_R"], b["train_R"])
         for key in ("train_loss", "train_D_succ", "val_D_succ"):
             assert c[key] == pytest.approx(a[key], rel=0.01), (key, a[key], c[key])
         assert (a["autocast"], b["autocast"], c["autocast"]) == ("none", "none", "bf16")

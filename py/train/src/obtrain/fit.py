@@ -265,6 +265,13 @@ ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile",
 #: Encoders for which ``autocast = "auto"`` picks bf16 on a native-bf16 CPU: the CNNs, whose
 #: convolutions run on AMX; the MLP encoders' small matmuls are faster in fp32 (docs/training.md).
 BF16_ENCODERS = ("resnet18", "small_cnn")
+#: The smallest view side on which the resnet18 encoder trains in bf16 on a CPU. On a view of 16
+#: px or less a stride-2 3x3 convolution of layer4 (layer3 too at 8 px) sees a 1x1 input, and
+#: torch 2.15's oneDNN bf16 backward for it returns weight gradients that differ from run to run
+#: and reach 1e35 or NaN at the kernel taps that see only padding (measured on AMX and on the
+#: avx512_core_bf16 kernels; 17 px and up repeat bit for bit). ``auto`` picks fp32 there and an
+#: explicit ``bf16`` is refused (docs/training.md, "The CPU fast path").
+BF16_MIN_RESNET_SIDE = 17
 #: The ``[train]`` values of today's (pre-fast-path) training loop, for ``--set`` and the benchmark.
 OLD_PATH: dict[str, object] = {
     "channels_last": False,
@@ -301,18 +308,39 @@ class Speed:
 
 
 def resolve_speed(
-    config: FitConfig, device: torch.device, isa: dict[str, Any] | None = None
+    config: FitConfig,
+    device: torch.device,
+    isa: dict[str, Any] | None = None,
+    view_shape: tuple[int, ...] | None = None,
 ) -> tuple[Speed, dict[str, Any]]:
     """The speed options that run and the record of them (``config.json`` ``speed``).
 
     ``autocast = "auto"`` is bf16 on CUDA where bf16 is supported, and on a CPU with native
-    bf16 (:func:`cpu_isa`) for the :data:`BF16_ENCODERS`; fp32 elsewhere. ``channels_last``
-    applies to the CNN encoders only (the MLPs have no images)."""
+    bf16 (:func:`cpu_isa`) for the :data:`BF16_ENCODERS`; fp32 elsewhere, and for resnet18 on a
+    CPU when ``view_shape`` (one view, (4, H, W)) has a side under :data:`BF16_MIN_RESNET_SIDE`,
+    where an explicit ``bf16`` raises ``ValueError``. ``channels_last`` applies to the CNN
+    encoders only (the MLPs have no images)."""
     tc = config.train
     cnn = config.model.encoder in BF16_ENCODERS
     isa = cpu_isa() if isa is None and device.type == "cpu" else (isa or {})
+    side = min(view_shape[1:]) if view_shape is not None and len(view_shape) == 3 else None
+    tiny_resnet = (
+        device.type == "cpu"
+        and config.model.encoder == "resnet18"
+        and side is not None
+        and side < BF16_MIN_RESNET_SIDE
+    )
+    if tc.autocast == "bf16" and tiny_resnet:
+        raise ValueError(
+            f"[train] autocast = 'bf16': the resnet18 encoder on {side} px views trains in bf16 "
+            f"on a CPU only from {BF16_MIN_RESNET_SIDE} px (torch's bf16 convolution backward "
+            "returns garbage gradients there; docs/training.md); use 'auto' or 'none'"
+        )
     if tc.autocast != "auto":
         ac, why = tc.autocast, "as configured"
+    elif tiny_resnet:
+        ac = "none"
+        why = f"resnet18 on {side} px views: bf16 on a CPU needs {BF16_MIN_RESNET_SIDE} px or more"
     elif device.type == "cuda":
         native = bool(torch.cuda.is_bf16_supported())
         ac, why = ("bf16" if native else "none"), f"cuda bf16 supported: {native}"
@@ -542,7 +570,6 @@ def fit(
         f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}" if torch.cuda.is_available() else "cpu"
     )
     tc = config.train
-    speed, speed_record = resolve_speed(config, device)
     if init_weights is None and tc.init_weights:
         init_weights = Path(tc.init_weights)
     ds = dataset if dataset is not None else load_dataset(data, ("train", "val"))
@@ -563,6 +590,7 @@ def fit(
     if config.model.encoder == "mlp" and train.is_image:
         raise ValueError(f"{data}: encoder 'mlp' needs vector observations ('obs')")
     view_shape = (int(train.state.shape[1]),) if state_input else train.view_shape()
+    speed, speed_record = resolve_speed(config, device, view_shape=view_shape)
 
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
