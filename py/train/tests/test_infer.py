@@ -168,7 +168,8 @@ def test_vector_encoders_have_no_layout_paths() -> None:
     with pytest.raises(ValueError, match="needs an image encoder"):
         InferenceEncoder(enc, "fp32-cl")
     with pytest.raises(ValueError, match="not available"):
-        choose_paths(enc, [1], "bf16", cpu=cpu_info(AMX))
+        # A native-bf16 CPU whatever this machine's oneDNN reports (an AVX2-only CI machine's says no).
+        choose_paths(enc, [1], "bf16", cpu=cpu_info(AMX) | {"native_bf16": True})
 
 
 def test_pick_prefers_exact_unless_bf16_is_clearly_faster() -> None:
