@@ -99,21 +99,23 @@ NAMES = GRIPPER_DESCRIPTOR
 MEMBERS = np.array([[0.08, 0.022, 0.018, 0.045, 20.0, 0.1], [0.05, 0.03, 0.02, 0.03, 40.0, 0.9]], np.float32)
 
 
-def write_family_dataset(root: Path, sizes: dict[str, int]) -> Path:
-    """The loop fixture's task (4 candidates, 2 views) over the two :data:`MEMBERS`, alternating by
-    scene; member 1's candidates also succeed with probability 0.9 each (an outcome that depends
-    on the gripper, not on the views). Shards store ``gripper``/``gripper_id``, the manifest the
-    ``gripper_family``."""
+def write_family_dataset(root: Path, sizes: dict[str, int], members: np.ndarray | None = None) -> Path:
+    """The loop fixture's task (4 candidates, 2 views) over ``members`` (default the two
+    :data:`MEMBERS`), member = scene index mod their count; member 1's candidates also succeed
+    with probability 0.9 each (an outcome that depends on the gripper, not on the views). Shards
+    store ``gripper``/``gripper_id``, the manifest the ``gripper_family`` (ranges from the
+    members)."""
     from obdata.dataset import write_manifest, write_npz
 
+    members = MEMBERS if members is None else np.asarray(members, np.float32)
     for f, (name, n) in enumerate(sizes.items()):
         arr = fold_arrays(n, 4, 2, 0, name)
-        gid = (np.arange(n) % 2).astype(np.int16)
+        gid = (np.arange(n) % len(members)).astype(np.int16)
         rng = np.random.default_rng(100 + f)
         p1 = rng.random((n, 4)) < 0.9
         lifted = p1 | (arr["success"] == 1)
         arr["success"] = np.where(gid[:, None] == 1, lifted, arr["success"]).astype(np.uint8)
-        arr["gripper"], arr["gripper_id"] = MEMBERS[gid], gid
+        arr["gripper"], arr["gripper_id"] = members[gid], gid
         write_npz(root / name / "shard-00000.npz", arr, compress=False)
     write_manifest(
         root,
@@ -121,9 +123,9 @@ def write_family_dataset(root: Path, sizes: dict[str, int]) -> Path:
             "folds": {k: v for k, v in sizes.items()},
             "gripper_family": {
                 "names": list(NAMES),
-                "min": MEMBERS.min(0).tolist(),
-                "max": MEMBERS.max(0).tolist(),
-                "members": MEMBERS.tolist(),
+                "min": members.min(0).tolist(),
+                "max": members.max(0).tolist(),
+                "members": members.tolist(),
             },
         },
     )

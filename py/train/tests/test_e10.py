@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synthetic_data import write_family_dataset
+from synthetic_data import MEMBERS, write_family_dataset
 
 from obtrain.experiments import load_experiment
 from obtrain.experiments.common import ExperimentInputError
@@ -89,3 +89,38 @@ def test_the_results_page_renders_e10(e10: tuple[dict, Path], tmp_path: Path) ->
     pooled = next(ln for ln in text.splitlines() if ln.startswith("| pooled over the held-out grippers"))
     w = res["pooled"]["within_auc"]["family"]["value"]
     assert (f"{w:.3f}" if w is not None else "--") in pooled
+
+
+def test_a_denser_family_corpus_trains_the_family_heads(e10: tuple[dict, Path]) -> None:
+    # e10_family_data: the family head of held-out h is trained on a second corpus over the same
+    # family (here 3 members, the two of the first corpus and one between them), on every member
+    # whose descriptor is not h's, and calibrated there; the own and other heads are reused.
+    _, root = e10
+    many = np.concatenate([MEMBERS, MEMBERS.mean(axis=0, keepdims=True)])
+    fam = write_family_dataset(root / "many", {"train": 240, "val": 32, "cal": 90, "test": 12}, many)
+    cfg = {
+        "bootstrap": 50,
+        "runs_dir": str(root / "runs"),
+        "e10_fit_config": str(REPO / "configs/train/synthetic.toml"),
+        "e10_threads": 1,
+        "drift_alpha": 0.2,
+        "e10_family_data": str(fam),
+    }
+    before = {p.name: p.stat().st_mtime_ns for p in (root / "runs").iterdir()}
+    res = load_experiment("E10")(root / "runs", root / "data", root / "out-many", cfg)
+    after = {p.name: p.stat().st_mtime_ns for p in (root / "runs").iterdir()}
+    assert set(after) - set(before) == {"family-many-0", "family-many-1"}
+    assert all(after[name] == t for name, t in before.items() if name.startswith("only-"))
+    assert res["family_corpus"]["scenes"]["train"] == 240
+    for row in res["rows"]:
+        h = row["held_out"]
+        assert row["family_train_members"] == 2
+        assert row["models"]["family"]["calibration"]["members"] == [1 - h, 2]
+        assert row["models"]["own"]["calibration"]["members"] == [h]
+    info = json.loads((root / "runs" / "family-many-0" / "config.json").read_text())
+    assert info["n_train_scenes"] == 80  # as many as the held-out member's own head
+    # a corpus over another family (a wider range) is refused with the field named
+    wide = write_family_dataset(root / "wide", {"train": 8, "val": 4, "cal": 4, "test": 4}, many * 1.5)
+    with pytest.raises(ExperimentInputError, match=r"gripper_family\.min"):
+        cfg_wide = {**cfg, "e10_family_data": str(wide)}
+        load_experiment("E10")(root / "runs", root / "data", root / "out-wide", cfg_wide)

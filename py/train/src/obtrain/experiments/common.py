@@ -66,6 +66,7 @@ EXTRA_KEYS = {
     "e10_fit_config": "E10: the fit config of its runs (default configs/train/e10.toml)",
     "e10_threads": "E10: torch threads of each fit (default 2)",
     "e10_holdout": "E10: the family members held out in turn (default all)",
+    "e10_family_data": "E10: a denser corpus over the same family for the family heads (default: the corpus)",
 }
 """Experiment-specific ``[eval]`` keys (kept in :attr:`EvalConfig.extra`), with what each sets."""
 

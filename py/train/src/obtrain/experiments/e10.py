@@ -17,6 +17,13 @@ filter at ``drift_alpha`` calibrated on the cal scenes of the model's own traini
 the per-scene AUC and the ratio (a) / (b) carry scene-clustered bootstrap intervals, per held-out
 gripper and pooled over all of them (each test scene scored by the models of its own fold).
 
+With ``[eval] e10_family_data`` naming a second corpus over the same family (the same descriptor
+ranges; e.g. configs/sim/gripper-family-many.toml: hundreds of members drawn per scene), (a) is
+``family-many-<h>`` instead: the family head trained on that corpus's scenes of every member whose
+descriptor is not h's (as many training scenes as (b) has) and calibrated on its cal scenes of those
+members, so that the held-out gripper is one more point inside a family the head has seen densely
+rather than a fifth point beside four. (b), (c) and the test scenes stay the first corpus's.
+
 The runs are trained by this experiment when absent (``runs_dir/<name>``, ``obtrain fit`` in
 process with the fit config ``e10_fit_config``, default ``configs/train/e10.toml``); a run whose
 ``done.json`` records the same config hash is reused.
@@ -68,6 +75,25 @@ def _members(data: Path) -> tuple[list[list[float]], list[str]]:
     return members, [str(n) for n in fam["names"]]
 
 
+def _family_corpus(data: Path, family_data: Path) -> tuple[list[list[float]], list[str]]:
+    """The members of ``family_data``, a corpus over the same family (names and ranges) as ``data``."""
+    members, names = _members(family_data)
+    fam = dataset(data).manifest["gripper_family"]
+    many = dataset(family_data).manifest["gripper_family"]
+    assert isinstance(fam, dict) and isinstance(many, dict)  # checked by _members
+    for key in ("names", "min", "max"):
+        if list(fam[key]) != list(many[key]):
+            raise ExperimentInputError(
+                f"{family_data}: e10_family_data must describe the family of {data}: gripper_family.{key} "
+                f"is {list(many[key])}, there {list(fam[key])}"
+            )
+    return members, names
+
+
+def _same_gripper(a: list[float], b: list[float]) -> bool:
+    return bool(np.allclose(a, b, rtol=0.0, atol=1e-9))
+
+
 def _ensure_run(data: Path, run: Path, fit_config: Path, overrides: list[str], threads: int) -> Path:
     """``run`` trained with ``fit_config`` and ``overrides`` (reused when its done.json matches)."""
     from obtrain.fit import fit
@@ -89,11 +115,18 @@ def _n_train(data: Path, member: int) -> int:
 
 
 def _model_report(
-    name: str, bundle: Path, data: Path, h: int, train_members: list[int], cfg: EvalConfig
+    name: str,
+    bundle: Path,
+    data: Path,
+    h: int,
+    train_members: list[int],
+    cfg: EvalConfig,
+    cal_data: Path | None = None,
 ) -> tuple[dict[str, Any], F64]:
-    """Metrics of one model on member h's test scenes, and its per-scene AUC there."""
+    """Metrics of one model on member h's test scenes, and its per-scene AUC there; the filter
+    calibrated on the cal scenes of ``train_members`` in ``cal_data`` (default ``data``)."""
     fold, s, _ = scores(bundle, data, "test", cfg)
-    cal_fold, s_cal, _ = scores(bundle, data, "cal", cfg)
+    cal_fold, s_cal, _ = scores(bundle, cal_data or data, "cal", cfg)
     assert fold.gripper_id is not None and cal_fold.gripper_id is not None
     idx = np.flatnonzero(fold.gripper_id == h)
     cal_idx = np.flatnonzero(np.isin(cal_fold.gripper_id, train_members))
@@ -135,6 +168,8 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
     threads = int(cfg.extra.get("e10_threads", 2))
     holdout = [int(h) for h in cfg.extra.get("e10_holdout", range(k))]
     cache = out / "_cache"
+    family_data = Path(cfg.extra["e10_family_data"]) if cfg.extra.get("e10_family_data") else None
+    many = _family_corpus(data, family_data)[0] if family_data is not None else None
 
     def only(m: int) -> Path:
         run = _ensure_run(
@@ -151,22 +186,26 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
     for h in holdout:
         others = [m for m in range(k) if m != h]
         n = _n_train(data, h)
+        fam_data, fam_name, fam_members = data, f"family-{h}", others
+        if family_data is not None and many is not None:
+            fam_data, fam_name = family_data, f"family-many-{h}"
+            fam_members = [m for m, g in enumerate(many) if not _same_gripper(g, members[h])]
         fam_run = _ensure_run(
-            data,
-            runs_dir / f"family-{h}",
+            fam_data,
+            runs_dir / fam_name,
             fit_config,
-            ['model.gripper="on"', f"train.grippers={others}", f"train.max_train_scenes={n}"],
+            ['model.gripper="on"', f"train.grippers={fam_members}", f"train.max_train_scenes={n}"],
             threads,
         )
         other = (h + 1) % k
         models = {
-            "family": (resolve_bundle(fam_run, cache), others),
-            "own": (only(h), [h]),
-            "other": (only(other), [other]),
+            "family": (resolve_bundle(fam_run, cache), fam_members, fam_data),
+            "own": (only(h), [h], data),
+            "other": (only(other), [other], data),
         }
         reports, per = {}, {}
-        for name, (bundle, train_members) in models.items():
-            reports[name], per[name] = _model_report(name, bundle, data, h, train_members, cfg)
+        for name, (bundle, train_members, cal_data) in models.items():
+            reports[name], per[name] = _model_report(name, bundle, data, h, train_members, cfg, cal_data)
             pooled[name].append(per[name])
         rows.append(
             {
@@ -174,6 +213,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
                 "gripper": dict(zip(names, members[h], strict=True)),
                 "other": other,
                 "n_train_scenes": n,
+                "family_train_members": len(fam_members),
                 "models": reports,
                 "differences": _differences(
                     per["family"], per["own"], per["other"], cfg, f"{EXPERIMENT}/{h}"
@@ -189,10 +229,11 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
     }
     d = pooled_report["differences"]
     ratio, diff = d["family_over_own"], d["family_minus_other"]
-    result = {
+    result: dict[str, Any] = {
         "title": "Leave-one-gripper-out: the family head against the gripper's own and another gripper's",
         "paper": {"tables": [], "figures": []},
         "corpus": corpus_info(data),
+        "family_corpus": None if family_data is None else corpus_info(family_data),
         "run": str(runs_dir),
         "config": cfg.to_dict(),
         "fit_config": str(fit_config),
