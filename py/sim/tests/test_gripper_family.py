@@ -181,6 +181,26 @@ def test_the_family_adds_no_draw_to_the_scene_stream(family_config: SimConfig) -
         gb.close()
 
 
+def test_a_bounded_model_cache_changes_no_value(family_config: SimConfig) -> None:
+    """The generator keeps at most MODEL_CACHE compiled (object, member) models (a 200-member
+    family kept them all and grew a worker past 11 GB); rebuilding an evicted one changes no
+    byte of a scene."""
+    big = SceneGenerator("procedural", family_config)
+    small = SceneGenerator("procedural", family_config, model_cache=1)
+    try:
+        order = [(1, 1), (2, 2), (1, 1)]  # the third needs the model evicted by the second
+        for i, g in order:
+            a, b = big.scene(0, i, g), small.scene(0, i, g)
+            assert len(small._models) == 1
+            assert set(a) == set(b)
+            for key in a:
+                np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        assert len(big._models) == 2
+    finally:
+        big.close()
+        small.close()
+
+
 # -- acceptance: the analytic tier and the simulator use the same gripper -------
 
 

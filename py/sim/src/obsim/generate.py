@@ -27,6 +27,7 @@ import os
 import sys
 import tempfile
 import time
+from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,11 +157,20 @@ class SettledScene:
     set are this member's (:attr:`SceneGenerator.members`)."""
 
 
+MODEL_CACHE = 32
+"""Compiled :class:`SceneModel` s a :class:`SceneGenerator` keeps (least recently used evicted and
+closed). Each holds its MuJoCo model, data and renderer, several MB: 200 family members x 13
+objects, all kept, grew a worker past 11 GB. A scene writes all of its physics into the model it
+takes, so which models are cached changes no value (and a worker's cache history differs anyway)."""
+
+
 class SceneGenerator:
-    """Generates scenes of one corpus; caches one compiled :class:`SceneModel` per (object, member).
+    """Generates scenes of one corpus; caches up to :data:`MODEL_CACHE` compiled
+    :class:`SceneModel` s, one per (object, member).
 
     ``gripper_dir``: where a family's member files are written and read (``DIR/grippers`` of a
     corpus; a temporary folder when None). Without a family the one member is the ``gripper`` file.
+    ``model_cache``: how many compiled models are kept.
     """
 
     def __init__(
@@ -169,9 +179,13 @@ class SceneGenerator:
         cfg: SimConfig,
         specs: list[ObjectSpec] | None = None,
         gripper_dir: str | Path | None = None,
+        model_cache: int = MODEL_CACHE,
     ) -> None:
         from outcome_bottleneck import wrench
 
+        if model_cache < 1:
+            raise ValueError(f"model_cache must be >= 1, got {model_cache}")
+        self.model_cache = model_cache
         self.corpus = corpus
         self.cfg = cfg
         self.specs = specs if specs is not None else load_corpus(corpus)
@@ -195,14 +209,18 @@ class SceneGenerator:
             self.members = [g for g, _ in loaded]
             self.wrench_grippers = [w for _, w in loaded]
             self.grip, self.wrench_gripper = self.members[0], self.wrench_grippers[0]
-        self._models: dict[tuple[int, int], tuple[SceneModel, GraspExecutor]] = {}
+        self._models: OrderedDict[tuple[int, int], tuple[SceneModel, GraspExecutor]] = OrderedDict()
 
     def model(self, object_id: int, member: int = 0) -> tuple[SceneModel, GraspExecutor]:
         """The cached model and executor of an object with a family member's hand."""
         key = (object_id, member)
-        if key not in self._models:
+        if key in self._models:
+            self._models.move_to_end(key)
+        else:
             sm = SceneModel(self.specs[object_id], self.cfg, self.members[member])
             self._models[key] = (sm, GraspExecutor(sm))
+            while len(self._models) > self.model_cache:
+                self._models.popitem(last=False)[1][0].close()
         return self._models[key]
 
     def scene_rng(self, fold_index: int, scene_index: int) -> np.random.Generator:
