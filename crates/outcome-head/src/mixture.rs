@@ -72,9 +72,19 @@ pub fn sample_latents(mu: &[f32], logvar: &[f32], k: usize, seed: u64, stream: u
     }
     let mut rng = rng_for(seed, stream);
     standard_normals(&mut rng, z);
-    for row in z.chunks_exact_mut(d) {
-        for ((zi, &m), &lv) in row.iter_mut().zip(mu).zip(logvar) {
-            *zi = m + (0.5 * lv).exp() * *zi;
+    // sigma once per latent dimension, in blocks of SIGMA_BLOCK (d exponentials, not k x d, and no
+    // allocation): the same values, so the same bits.
+    const SIGMA_BLOCK: usize = 128;
+    let mut sigma = [0.0_f32; SIGMA_BLOCK];
+    for j0 in (0..d).step_by(SIGMA_BLOCK) {
+        let j1 = d.min(j0 + SIGMA_BLOCK);
+        for (s, &lv) in sigma.iter_mut().zip(&logvar[j0..j1]) {
+            *s = (0.5 * lv).exp();
+        }
+        for row in z.chunks_exact_mut(d) {
+            for ((zi, &m), &s) in row[j0..j1].iter_mut().zip(&mu[j0..j1]).zip(&sigma) {
+                *zi = m + s * *zi;
+            }
         }
     }
     Ok(())
