@@ -18,18 +18,23 @@ from obtrain.experiments.common import ExperimentInputError
 REPO = Path(__file__).resolve().parents[3]
 
 
-@pytest.fixture(scope="module")
-def e10(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
-    root = tmp_path_factory.mktemp("e10")
-    data = write_family_dataset(root / "data", {"train": 160, "val": 32, "cal": 80, "test": 80})
-    cfg = {
+def _eval_config(root: Path, **extra: str) -> dict:
+    """The [eval] table of these fits: the synthetic fit config, one thread, a short bootstrap."""
+    return {
         "bootstrap": 50,
         "runs_dir": str(root / "runs"),
         "e10_fit_config": str(REPO / "configs/train/synthetic.toml"),
         "e10_threads": 1,
         "drift_alpha": 0.2,
+        **extra,
     }
-    res = load_experiment("E10")(root / "runs", data, root / "out", cfg)
+
+
+@pytest.fixture(scope="module")
+def e10(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    root = tmp_path_factory.mktemp("e10")
+    data = write_family_dataset(root / "data", {"train": 160, "val": 32, "cal": 80, "test": 80})
+    res = load_experiment("E10")(root / "runs", data, root / "out", _eval_config(root))
     return res, root
 
 
@@ -98,14 +103,7 @@ def test_a_denser_family_corpus_trains_the_family_heads(e10: tuple[dict, Path]) 
     _, root = e10
     many = np.concatenate([MEMBERS, MEMBERS.mean(axis=0, keepdims=True)])
     fam = write_family_dataset(root / "many", {"train": 240, "val": 32, "cal": 90, "test": 12}, many)
-    cfg = {
-        "bootstrap": 50,
-        "runs_dir": str(root / "runs"),
-        "e10_fit_config": str(REPO / "configs/train/synthetic.toml"),
-        "e10_threads": 1,
-        "drift_alpha": 0.2,
-        "e10_family_data": str(fam),
-    }
+    cfg = _eval_config(root, e10_family_data=str(fam))
     before = {p.name: p.stat().st_mtime_ns for p in (root / "runs").iterdir()}
     res = load_experiment("E10")(root / "runs", root / "data", root / "out-many", cfg)
     after = {p.name: p.stat().st_mtime_ns for p in (root / "runs").iterdir()}
