@@ -308,7 +308,6 @@ def write_sensing_record(bundle: Path, result: dict[str, Any]) -> dict[str, Any]
     head and encoder it was computed with) and refreshes ``manifest.json`` (its dataset hash kept, as
     ``obtrain calibrate`` and ``obtrain acquisition`` do). A node whose config says
     ``tau_u = "bundle"`` takes ``decision.tau_u`` from this file. Returns the record."""
-
     from obdata.bundle import bundle_hash, refresh_manifest
 
     tau_u = float(result["tau_u"])

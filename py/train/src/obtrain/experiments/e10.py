@@ -75,9 +75,9 @@ def _members(data: Path) -> tuple[list[list[float]], list[str]]:
     return members, [str(n) for n in fam["names"]]
 
 
-def _family_corpus(data: Path, family_data: Path) -> tuple[list[list[float]], list[str]]:
+def _family_corpus(data: Path, family_data: Path) -> list[list[float]]:
     """The members of ``family_data``, a corpus over the same family (names and ranges) as ``data``."""
-    members, names = _members(family_data)
+    members, _ = _members(family_data)
     fam = dataset(data).manifest["gripper_family"]
     many = dataset(family_data).manifest["gripper_family"]
     assert isinstance(fam, dict) and isinstance(many, dict)  # checked by _members
@@ -87,7 +87,7 @@ def _family_corpus(data: Path, family_data: Path) -> tuple[list[list[float]], li
                 f"{family_data}: e10_family_data must describe the family of {data}: gripper_family.{key} "
                 f"is {list(many[key])}, there {list(fam[key])}"
             )
-    return members, names
+    return members
 
 
 def _same_gripper(a: list[float], b: list[float]) -> bool:
@@ -169,7 +169,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
     holdout = [int(h) for h in cfg.extra.get("e10_holdout", range(k))]
     cache = out / "_cache"
     family_data = Path(cfg.extra["e10_family_data"]) if cfg.extra.get("e10_family_data") else None
-    many = _family_corpus(data, family_data)[0] if family_data is not None else None
+    many = _family_corpus(data, family_data) if family_data is not None else []
 
     def only(m: int) -> Path:
         run = _ensure_run(
@@ -187,7 +187,7 @@ def run(run_dir: Path, data: Path, out: Path, cfg_dict: dict[str, Any]) -> dict[
         others = [m for m in range(k) if m != h]
         n = _n_train(data, h)
         fam_data, fam_name, fam_members = data, f"family-{h}", others
-        if family_data is not None and many is not None:
+        if family_data is not None:
             fam_data, fam_name = family_data, f"family-many-{h}"
             fam_members = [m for m, g in enumerate(many) if not _same_gripper(g, members[h])]
         fam_run = _ensure_run(
