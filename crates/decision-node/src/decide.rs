@@ -242,6 +242,13 @@ impl Engine {
         Gaussian { mu: m.mu[..d].to_vec(), logvar: m.logvar[..d].to_vec() }
     }
 
+    /// Draws ahead the latent samples' standard normals of the decision on
+    /// `seq` into `ws` ([`crate::score::prepare`]; the same bits as drawing
+    /// them when its message comes).
+    pub fn prepare(&self, seq: u64, ws: &mut Workspace) {
+        score::prepare(&self.head, &self.cfg, seq, ws);
+    }
+
     /// Stage 1: validation, candidates, samples, s and v. Pure in `self`.
     /// A latent without new-prior flags is scored on the scene's persisted
     /// latent as it stands now (stage 2 checks it is still the one to use).

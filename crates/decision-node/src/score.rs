@@ -5,8 +5,18 @@
 //! the calling thread, block i on worker i - 1, a fixed partition of the
 //! samples) and s and v reduced over the samples in sample order, so the
 //! result is the same for any thread count. Pure in its inputs.
+//!
+//! The standard normals of a decision depend only on (node seed, seq, K x d),
+//! so they can be drawn ahead: [`prepare`] draws them for the seq the node
+//! expects next (the serving session calls it after each decision is
+//! published, while it would otherwise wait), and the decision on that seq
+//! scales them instead of drawing (`outcome_head::scale_normals`, the second
+//! half of `sample_latents`: the same bits). Any other seq draws as usual.
 
-use outcome_head::{Gaussian, Head, Mixture, N_OUTPUTS, Scratch, sample_latents, success_moments};
+use outcome_head::{
+    Gaussian, Head, Mixture, N_OUTPUTS, Scratch, rng_for, sample_latents, scale_normals, standard_normals,
+    success_moments,
+};
 
 use crate::check::Reject;
 use crate::config::NodeConfig;
@@ -20,6 +30,30 @@ use crate::rng::sample_candidates;
 pub struct Workspace {
     mix: Mixture,
     scratch: Vec<Scratch>,
+    ahead: Ahead,
+}
+
+/// Standard normals drawn ahead ([`prepare`]) for one (seed, seq).
+#[derive(Debug, Default, Clone)]
+struct Ahead {
+    key: Option<(u64, u64)>,
+    normals: Vec<f32>,
+}
+
+/// Draws the K x d standard normals of the decision on `seq` into `ws`,
+/// ahead of its message; the next [`score_on`] with that seq uses them once.
+pub fn prepare(head: &Head, cfg: &NodeConfig, seq: u64, ws: &mut Workspace) {
+    let ahead = &mut ws.ahead;
+    ahead.normals.resize(cfg.decision.k * head.latent_dim(), 0.0);
+    standard_normals(&mut rng_for(cfg.node.seed, seq), &mut ahead.normals);
+    ahead.key = Some((cfg.node.seed, seq));
+}
+
+impl Workspace {
+    /// The seq whose normals are drawn ahead and not yet used.
+    pub fn prepared(&self) -> Option<u64> {
+        self.ahead.key.map(|(_, seq)| seq)
+    }
 }
 
 /// The result of the pure scoring stage of one latent.
@@ -89,7 +123,13 @@ fn mixture(
     let (k, d, n_a) = (cfg.decision.k, head.latent_dim(), cand.len() / ACTION_DIM);
     let mix = &mut ws.mix;
     mix.z.resize(k * d, 0.0);
-    sample_latents(&latent.mu, &latent.logvar, k, cfg.node.seed, stream, &mut mix.z)?;
+    let ahead = &mut ws.ahead;
+    if ahead.key.take() == Some((cfg.node.seed, stream)) && ahead.normals.len() == k * d {
+        mix.z.copy_from_slice(&ahead.normals);
+        scale_normals(&latent.mu, &latent.logvar, k, &mut mix.z)?;
+    } else {
+        sample_latents(&latent.mu, &latent.logvar, k, cfg.node.seed, stream, &mut mix.z)?;
+    }
     mix.outputs.resize(k * n_a * N_OUTPUTS, 0.0);
     let threads = cfg.node.threads.clamp(1, k.max(1));
     if ws.scratch.len() < threads {

@@ -225,6 +225,8 @@ impl<S: Sink> Session<S> {
                 self.recv_to_publish_ns.push(latency_ns);
                 self.recv_to_logged_ns.push(monotonic_ns().saturating_sub(*recv_ns));
             }
+            // The decision is out: draw the next seq's normals before waiting (crate::score).
+            self.engine.prepare(m.seq.wrapping_add(1), &mut self.ws);
         }
         Ok(())
     }

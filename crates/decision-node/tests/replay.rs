@@ -224,3 +224,32 @@ fn a_logged_config_out_of_range_is_refused_naming_the_key() {
     let out = bin().arg("replay").arg(&bad).arg("--bundle").arg(fixture_dir()).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+/// Normals drawn ahead for the next seq (what the serving session does after
+/// each decision) give the decision the bits of drawing them when its
+/// message comes; normals drawn for another seq are not used, and either
+/// way they are used at most once.
+#[test]
+fn normals_drawn_ahead_change_no_bit() {
+    use decision_node::decide::{Engine, Workspace};
+    let dir = tempfile::tempdir().unwrap();
+    let b = bundle();
+    let engine = Engine::new(&b, config(&dir.path().join("e.mcap"), 1)).unwrap();
+    let d = b.head.latent_dim();
+    for seq in [0, 1, 4, 7] {
+        let m = latent_for(d, seq);
+        let fresh = engine.score(&m, &mut Workspace::default());
+        assert!(fresh.reject.is_none() && !fresh.s.is_empty(), "seq {seq}");
+        for ahead in [seq as u64, seq as u64 + 1] {
+            let mut ws = Workspace::default();
+            engine.prepare(ahead, &mut ws);
+            assert_eq!(ws.prepared(), Some(ahead));
+            let got = engine.score(&m, &mut ws);
+            assert_eq!(ws.prepared(), None, "used or dropped once");
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got.s), bits(&fresh.s), "seq {seq}, drawn for {ahead}");
+            assert_eq!(bits(&got.v), bits(&fresh.v), "seq {seq}, drawn for {ahead}");
+            assert_eq!(got, fresh);
+        }
+    }
+}

@@ -19,6 +19,8 @@ pub use error::{Error, Result};
 pub use features::ActionFeatures;
 pub use gemm::{Isa, active_isa};
 pub use head::{Head, Scratch};
-pub use mixture::{LogLik, Mixture, Outcome, d_marg, d_post, rng_for, sample_latents, success_moments};
+pub use mixture::{
+    LogLik, Mixture, Outcome, d_marg, d_post, rng_for, sample_latents, scale_normals, standard_normals, success_moments,
+};
 pub use rho::{RHO_KEY_TAG, Rho, RhoRotation};
 pub use tta::{Assimilation, Gaussian, HeadProbe, ProbeLikelihood, TtaConfig};

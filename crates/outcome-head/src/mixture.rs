@@ -48,8 +48,27 @@ pub fn standard_normals(rng: &mut ChaCha20Rng, out: &mut [f32]) {
 }
 
 /// Draws `k` latent samples from N(mu, diag exp(logvar)) into `z`
-/// (row-major k x d) with the stream of (seed, stream).
+/// (row-major k x d) with the stream of (seed, stream): the standard normals
+/// of [`standard_normals`], then [`scale_normals`].
 pub fn sample_latents(mu: &[f32], logvar: &[f32], k: usize, seed: u64, stream: u64, z: &mut [f32]) -> Result<()> {
+    check_latent_args(mu, logvar, k, z)?;
+    let mut rng = rng_for(seed, stream);
+    standard_normals(&mut rng, z);
+    scale_checked(mu, logvar, z);
+    Ok(())
+}
+
+/// Turns the standard normals in `z` (row-major k x d, e.g. drawn ahead by
+/// [`standard_normals`] with the stream of (seed, stream)) into samples of
+/// N(mu, diag exp(logvar)) in place: the second half of [`sample_latents`],
+/// so the same normals give the same bits.
+pub fn scale_normals(mu: &[f32], logvar: &[f32], k: usize, z: &mut [f32]) -> Result<()> {
+    check_latent_args(mu, logvar, k, z)?;
+    scale_checked(mu, logvar, z);
+    Ok(())
+}
+
+fn check_latent_args(mu: &[f32], logvar: &[f32], k: usize, z: &[f32]) -> Result<()> {
     let d = mu.len();
     if logvar.len() != d {
         return Err(Error::InputShape {
@@ -70,8 +89,12 @@ pub fn sample_latents(mu: &[f32], logvar: &[f32], k: usize, seed: u64, stream: u
             return Err(Error::NonFiniteInput { name, index });
         }
     }
-    let mut rng = rng_for(seed, stream);
-    standard_normals(&mut rng, z);
+    Ok(())
+}
+
+/// `z = mu + exp(logvar / 2) * z` row by row (arguments checked).
+fn scale_checked(mu: &[f32], logvar: &[f32], z: &mut [f32]) {
+    let d = mu.len();
     // sigma once per latent dimension, in blocks of SIGMA_BLOCK (d exponentials, not k x d, and no
     // allocation): the same values, so the same bits.
     const SIGMA_BLOCK: usize = 128;
@@ -87,7 +110,6 @@ pub fn sample_latents(mu: &[f32], logvar: &[f32], k: usize, seed: u64, stream: u
             }
         }
     }
-    Ok(())
 }
 
 /// Logistic function.
