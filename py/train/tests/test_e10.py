@@ -91,6 +91,9 @@ def test_the_results_page_renders_e10(e10: tuple[dict, Path], tmp_path: Path) ->
     shutil.copy(root / "out" / "E10.json", tmp_path / "study" / "beyond" / "E10.json")
     text = write_results_doc(tmp_path / "study", tmp_path / "results.md", {"corpora": []}).read_text()
     assert "## Beyond the paper" in text and f"### E10: {res['title']}" in text
+    n_both = res["pooled"]["differences"]["family_minus_other"]["n"]
+    assert f"{res['corpus']['scenes']['test']} test scenes, {n_both} of them with both outcomes" in text
+    assert "trained on the other grippers" in text  # no dense family corpus in this run
     pooled = next(ln for ln in text.splitlines() if ln.startswith("| pooled over the held-out grippers"))
     w = res["pooled"]["within_auc"]["family"]["value"]
     assert (f"{w:.3f}" if w is not None else "--") in pooled

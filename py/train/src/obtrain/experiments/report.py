@@ -595,13 +595,23 @@ def _e10(d: dict[str, Any]) -> list[str]:
         ]
     )
     goals = d.get("goals", {})
+    fam = d.get("family_corpus")
+    trained_on = (
+        "the other grippers"
+        if not fam
+        else f"the dense family corpus `{fam.get('data', '')}` (every member whose descriptor is not the "
+        "held-out gripper's)"
+    )
+    n_test = d["corpus"].get("scenes", {}).get("test")
+    n_both = p["differences"]["family_minus_other"].get("n")
     lines = [
         "Beyond the paper (issue 19): leave-one-gripper-out on a corpus over a family of "
-        f"{len(d.get('members', []))} parallel-jaw grippers (`{d['corpus'].get('data', '')}`). For each "
-        "held-out gripper: the family head conditioned on g and trained on the other grippers (as many "
-        "training scenes as the gripper's own), the gripper's own head, and the head of the next gripper in "
-        "the family, all scored on the held-out gripper's test scenes; each filter calibrated on its "
-        "model's own training grippers at the drift level. Cells: value [95% scene-clustered interval].",
+        f"{len(d.get('members', []))} parallel-jaw grippers (`{d['corpus'].get('data', '')}`, "
+        f"{n_test} test scenes, {n_both} of them with both outcomes; fits `{d.get('fit_config', '')}`). "
+        f"For each held-out gripper: the family head conditioned on g and trained on {trained_on}, with as "
+        "many training scenes as the gripper's own head, the gripper's own head, and the head of the next "
+        "gripper in the family, all scored on the held-out gripper's test scenes; each filter calibrated on "
+        "its model's own training grippers at the drift level. Cells: value [95% scene-clustered interval].",
         "",
     ]
     lines += _table(
