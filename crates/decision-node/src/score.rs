@@ -33,10 +33,11 @@ pub struct Workspace {
     ahead: Ahead,
 }
 
-/// Standard normals drawn ahead ([`prepare`]) for one (seed, seq).
+/// Standard normals drawn ahead ([`prepare`]) for one seq (with the node
+/// seed and K x d of the config the workspace is used with).
 #[derive(Debug, Default, Clone)]
 struct Ahead {
-    key: Option<(u64, u64)>,
+    seq: Option<u64>,
     normals: Vec<f32>,
 }
 
@@ -46,13 +47,13 @@ pub fn prepare(head: &Head, cfg: &NodeConfig, seq: u64, ws: &mut Workspace) {
     let ahead = &mut ws.ahead;
     ahead.normals.resize(cfg.decision.k * head.latent_dim(), 0.0);
     standard_normals(&mut rng_for(cfg.node.seed, seq), &mut ahead.normals);
-    ahead.key = Some((cfg.node.seed, seq));
+    ahead.seq = Some(seq);
 }
 
 impl Workspace {
     /// The seq whose normals are drawn ahead and not yet used.
     pub fn prepared(&self) -> Option<u64> {
-        self.ahead.key.map(|(_, seq)| seq)
+        self.ahead.seq
     }
 }
 
@@ -124,8 +125,10 @@ fn mixture(
     let mix = &mut ws.mix;
     mix.z.resize(k * d, 0.0);
     let ahead = &mut ws.ahead;
-    if ahead.key.take() == Some((cfg.node.seed, stream)) && ahead.normals.len() == k * d {
-        mix.z.copy_from_slice(&ahead.normals);
+    if ahead.seq.take() == Some(stream) {
+        // The drawn-ahead buffer becomes the samples; the old one is redrawn by the next prepare.
+        debug_assert_eq!(ahead.normals.len(), k * d);
+        std::mem::swap(&mut mix.z, &mut ahead.normals);
         scale_normals(&latent.mu, &latent.logvar, k, &mut mix.z)?;
     } else {
         sample_latents(&latent.mu, &latent.logvar, k, cfg.node.seed, stream, &mut mix.z)?;
