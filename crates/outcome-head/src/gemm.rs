@@ -50,11 +50,29 @@
 //! panel (48 columns x 256 t = 48 KB for the 256 x 256 trunk) is fetched from
 //! L2 once per super-block. Partial row blocks and panels run the same kernel
 //! with fewer rows or vectors; the last partial vector is stored with a mask.
-//! The epilogue (bias, SiLU) runs on each finished super-block while it is in
-//! cache.
+//! A panel of one vector (the last 16 columns of a 256-wide layer on
+//! AVX-512) runs 16-row tiles instead of 8, so that 16 independent chains,
+//! not 8, cover the FMA latency (16 columns x 256 rows x 256 t: 13.6 us
+//! instead of 14.1 us, AVX-512 Xeon, 1 thread). The epilogue (bias, SiLU) runs on
+//! each finished super-block while it is in cache. The packed panels start
+//! on a cache line ([`crate::aligned`]): packed into a plain `Vec`, every
+//! vector load of them split two lines, and the 256 x 256 x 256 product took
+//! 190 us instead of 180 us (AVX-512 Xeon, 1 thread).
+//!
+//! # Narrow layers: row pairs
+//!
+//! The output layer (6 outputs) fills 6 of a vector's 16 lanes under the
+//! scheme above. On AVX-512, [`matmul_pairs`] takes its input rows zipped in
+//! pairs (`a[p][2t + q] = x[2p + q][t]`, the layout the previous layer's
+//! SiLU epilogue writes) and B packed by [`PairedB`] with each column twice;
+//! one 64-bit broadcast puts both rows' value of t in every lane pair, so one
+//! vector holds both rows' outputs (12 of 16 lanes): 7.4 us instead of 13.7
+//! us for 256 x 256 x 6. Each output is still the chain above, so the bits
+//! are those of [`matmul`].
 
 use std::sync::OnceLock;
 
+use crate::aligned::Aligned;
 use crate::error::{Error, Result};
 
 /// The environment variable that forces a path: `scalar`, `avx2` or `avx512`.
@@ -182,7 +200,7 @@ pub struct PackedB {
     isa: Isa,
     t: usize,
     c: usize,
-    data: Vec<f32>,
+    data: Aligned,
 }
 
 impl PackedB {
@@ -203,7 +221,7 @@ impl PackedB {
             }
             c0 += pw;
         }
-        Self { isa, t: t_len, c: c_len, data }
+        Self { isa, t: t_len, c: c_len, data: Aligned::from_slice(&data) }
     }
 
     /// `B = W^T` for a row-major `W` (`c_len x t_len`): the forward pass of a
@@ -269,6 +287,69 @@ pub fn matmul(a: &[f32], rows: usize, b: &PackedB, y: &mut [f32], epilogue: &mut
     }
 }
 
+/// `B` of a narrow layer (at most [`PairedB::MAX_C`] outputs) packed for
+/// [`matmul_pairs`]: per t, one 16-float vector holding `B[t][c]` twice, in
+/// lanes `2c` and `2c + 1`, and zeros beyond lane `2C`.
+#[derive(Debug, Clone)]
+pub struct PairedB {
+    t: usize,
+    c: usize,
+    data: Aligned,
+}
+
+impl PairedB {
+    /// The widest layer the pair kernel takes: two rows of it fill 16 lanes.
+    pub const MAX_C: usize = 8;
+
+    /// `B = W^T` for a row-major `W` (`c_len x t_len`), as [`PackedB::transposed`];
+    /// `None` when `c_len` is 0 or over [`PairedB::MAX_C`].
+    pub fn transposed(w: &[f32], c_len: usize, t_len: usize) -> Option<Self> {
+        assert_eq!(w.len(), c_len * t_len, "W is {c_len} x {t_len}");
+        if c_len == 0 || c_len > Self::MAX_C {
+            return None;
+        }
+        let mut data = vec![0.0; t_len * 16];
+        for t in 0..t_len {
+            for c in 0..c_len {
+                data[t * 16 + 2 * c] = w[c * t_len + t];
+                data[t * 16 + 2 * c + 1] = w[c * t_len + t];
+            }
+        }
+        Some(Self { t: t_len, c: c_len, data: Aligned::from_slice(&data) })
+    }
+}
+
+/// [`matmul`] for a narrow layer on the AVX-512F path, from rows stored in
+/// interleaved pairs: `a[p][2t + q]` is `x[2p + q][t]` (rows 2p and 2p + 1
+/// zipped, as `kernels::bias_silu_pairs` writes them), for an even `rows`;
+/// `y` is row-major `rows x C` as from [`matmul`].
+///
+/// With C = 6, [`matmul`] fills 6 of a vector's 16 lanes; here one vector
+/// holds both rows of a pair (lane `2c + q`, the pair's two values of t
+/// broadcast as one 64-bit element), so 12 of 16. Each output is still the
+/// one chain of the module doc, `fma(x[r][t], B[t][c], acc)` in t order: the
+/// same bits as [`matmul`] on every path.
+///
+/// # Panics
+/// On a CPU without AVX-512F, for an odd `rows`, or if `a` or `y` is short.
+pub fn matmul_pairs(a: &[f32], rows: usize, b: &PairedB, y: &mut [f32]) {
+    assert!(rows.is_multiple_of(2), "matmul_pairs takes row pairs, got {rows} rows");
+    let a = &a[..rows * b.t];
+    let y = &mut y[..rows * b.c];
+    #[cfg(target_arch = "x86_64")]
+    {
+        assert!(Isa::Avx512.supported(), "avx512f pair kernel on a CPU without it");
+        // SAFETY: the CPU reports avx512f (checked above); the slices hold
+        // `rows` rows (checked by the slicing above).
+        unsafe { x86::matmul_pairs_avx512(a, rows / 2, b.t, b.data.as_slice(), b.c, y) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (a, y);
+        unreachable!("the pair kernel is x86-64 only");
+    }
+}
+
 mod scalar {
     use super::PackedB;
 
@@ -284,7 +365,7 @@ mod scalar {
                 acc.fill(0.0);
                 let ar = &a[r * t_len..(r + 1) * t_len];
                 for (t, &av) in ar.iter().enumerate() {
-                    let brow = &b.data[t * c..(t + 1) * c];
+                    let brow = &b.data.as_slice()[t * c..(t + 1) * c];
                     for (o, &bv) in acc.iter_mut().zip(brow) {
                         *o = av.mul_add(bv, *o);
                     }
@@ -490,6 +571,11 @@ mod x86 {
                 6 => tile::<S, 6, NV>(a, lda, b, t_len, y, ldy, cols),
                 7 => tile::<S, 7, NV>(a, lda, b, t_len, y, ldy, cols),
                 8 => tile::<S, 8, NV>(a, lda, b, t_len, y, ldy, cols),
+                16 if NV == 1 => tile::<S, 16, 1>(a, lda, b, t_len, y, ldy, cols),
+                9..=15 if NV == 1 => {
+                    tile::<S, 8, 1>(a, lda, b, t_len, y, ldy, cols);
+                    tile_rows::<S, 1>(mr - 8, a.add(8 * lda), lda, b, t_len, y.add(8 * ldy), ldy, cols);
+                }
                 _ => unreachable!("row block of {mr}"),
             }
         }
@@ -522,15 +608,19 @@ mod x86 {
                 let cols = pw.min(c - c0);
                 let nv = cols.div_ceil(S::LANES);
                 let mut r0 = s0;
+                // A one-vector panel (the last 16 columns at h = 256) on
+                // AVX-512: 16 rows a tile, so that 16 chains of fused
+                // multiply-adds, not 8, hide the FMA latency.
+                let mr_here = if nv == 1 && S::LANES == 16 { 2 * mr_max } else { mr_max };
                 while r0 < s1 {
-                    let mr = mr_max.min(s1 - r0);
+                    let mr = mr_here.min(s1 - r0);
                     // SAFETY: rows r0..r0 + mr of `a` and `y` exist (slices checked
                     // by the caller); panel c0 starts at c0 * t_len in the packing
                     // and holds t_len * nv * LANES floats; columns c0..c0 + cols of
                     // `y` are inside each row.
                     unsafe {
                         let ap = a.as_ptr().add(r0 * t_len);
-                        let bp = b.data.as_ptr().add(c0 * t_len);
+                        let bp = b.data.as_slice().as_ptr().add(c0 * t_len);
                         let yp = y.as_mut_ptr().add(r0 * c + c0);
                         match nv {
                             1 => tile_rows::<S, 1>(mr, ap, t_len, bp, t_len, yp, c, cols),
@@ -545,6 +635,98 @@ mod x86 {
             }
             epilogue(&mut y[s0 * c..s1 * c]);
             s0 = s1;
+        }
+    }
+
+    /// One t-step of [`pair_tile`]: `ap` points at pair 0's two values of t
+    /// (pair stride `lda`), `bp` at the duplicated B of t.
+    #[inline(always)]
+    unsafe fn pair_step<const MP: usize>(acc: &mut [__m512; MP], ap: *const f32, lda: usize, bp: *const f32) {
+        unsafe {
+            let bv = _mm512_loadu_ps(bp);
+            for (i, acc) in acc.iter_mut().enumerate() {
+                // The values of rows 2p and 2p + 1 at t, in every lane pair.
+                let two = ap.add(i * lda).cast::<f64>().read_unaligned();
+                *acc = _mm512_fmadd_ps(_mm512_castpd_ps(_mm512_set1_pd(two)), bv, *acc);
+            }
+        }
+    }
+
+    /// `MP` row pairs of [`super::matmul_pairs`]: `a` points at pair 0 (pair
+    /// stride `2 t_len`), `b` at the duplicated B (16 floats per t), `y` at
+    /// the pair's first output row.
+    #[inline(always)]
+    unsafe fn pair_tile<const MP: usize>(a: *const f32, t_len: usize, b: *const f32, y: *mut f32, n_out: usize) {
+        unsafe {
+            let lda = 2 * t_len;
+            let mut acc = [_mm512_setzero_ps(); MP];
+            const UNROLL: usize = 4;
+            let (mut ap, mut bp) = (a, b);
+            for _ in 0..t_len / UNROLL {
+                for u in 0..UNROLL {
+                    pair_step::<MP>(&mut acc, ap.add(2 * u), lda, bp.add(16 * u));
+                }
+                ap = ap.add(2 * UNROLL);
+                bp = bp.add(16 * UNROLL);
+            }
+            for _ in 0..t_len % UNROLL {
+                pair_step::<MP>(&mut acc, ap, lda, bp);
+                ap = ap.add(2);
+                bp = bp.add(16);
+            }
+            // Lanes 2c hold row 2p, lanes 2c + 1 row 2p + 1.
+            let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 1, 3, 5, 7, 9, 11, 13, 15);
+            let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 0, 2, 4, 6, 8, 10, 12, 14);
+            let mask = ((1_u32 << n_out) - 1) as __mmask16;
+            for (i, &v) in acc.iter().enumerate() {
+                _mm512_mask_storeu_ps(y.add(2 * i * n_out), mask, _mm512_permutexvar_ps(even, v));
+                _mm512_mask_storeu_ps(y.add((2 * i + 1) * n_out), mask, _mm512_permutexvar_ps(odd, v));
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    pub(super) unsafe fn matmul_pairs_avx512(
+        a: &[f32],
+        pairs: usize,
+        t_len: usize,
+        b: &[f32],
+        n_out: usize,
+        y: &mut [f32],
+    ) {
+        debug_assert!(a.len() >= pairs * 2 * t_len && y.len() >= 2 * pairs * n_out && n_out <= 8);
+        let mut p0 = 0;
+        while p0 < pairs {
+            // SAFETY: pairs p0..p0 + mp of `a` and their 2 mp output rows of
+            // `y` exist (checked by the caller); `b` holds 16 floats per t.
+            unsafe {
+                let ap = a.as_ptr().add(p0 * 2 * t_len);
+                let yp = y.as_mut_ptr().add(2 * p0 * n_out);
+                let bp = b.as_ptr();
+                let mp = match pairs - p0 {
+                    12.. => {
+                        pair_tile::<12>(ap, t_len, bp, yp, n_out);
+                        12
+                    }
+                    8.. => {
+                        pair_tile::<8>(ap, t_len, bp, yp, n_out);
+                        8
+                    }
+                    4.. => {
+                        pair_tile::<4>(ap, t_len, bp, yp, n_out);
+                        4
+                    }
+                    2.. => {
+                        pair_tile::<2>(ap, t_len, bp, yp, n_out);
+                        2
+                    }
+                    _ => {
+                        pair_tile::<1>(ap, t_len, bp, yp, n_out);
+                        1
+                    }
+                };
+                p0 += mp;
+            }
         }
     }
 
@@ -624,6 +806,54 @@ mod tests {
                         let y = run(isa, &a, rows, &w, t, c, forward);
                         assert_eq!(bits(&y), bits(&reference), "{} t {t} c {c} rows {rows} fwd {forward}", isa.name());
                     }
+                }
+            }
+        }
+    }
+
+    /// Row counts past the 8-row tile: a one-vector panel runs 16-row tiles
+    /// on AVX-512 (then 8 and the rest), the same bits as the scalar path.
+    #[test]
+    fn sixteen_row_tiles_match_scalar_bitwise() {
+        for &(t, c) in &[(37, 16), (64, 256), (13, 7), (256, 6), (5, 61)] {
+            for rows in [14, 15, 16, 17, 31, 33, 64, 65, 70] {
+                let a = wave(rows * t, t + rows);
+                let w = wave(t * c, c);
+                let reference = run(Isa::Scalar, &a, rows, &w, t, c, true);
+                for isa in Isa::ALL.into_iter().filter(|i| i.supported()) {
+                    let y = run(isa, &a, rows, &w, t, c, true);
+                    assert_eq!(bits(&y), bits(&reference), "{} t {t} c {c} rows {rows}", isa.name());
+                }
+            }
+        }
+    }
+
+    /// The pair kernel, from rows zipped in pairs, gives the bits of
+    /// `matmul` on the row-major rows, for every width it takes, lengths of
+    /// t off the unroll and pair counts off its 12/8/4/2/1 tiles.
+    #[test]
+    fn pair_kernel_matches_matmul_bitwise() {
+        if !Isa::Avx512.supported() {
+            return;
+        }
+        assert!(PairedB::transposed(&[0.0; 9 * 2], 9, 2).is_none(), "9 outputs do not fit");
+        for t in [1, 3, 4, 7, 64, 256] {
+            for c in 1..=PairedB::MAX_C {
+                for rows in [2, 4, 6, 24, 30, 32, 34, 40, 62, 256] {
+                    let a = wave(rows * t, t + c + rows);
+                    let w = wave(t * c, 5 * t + c);
+                    let want = run(Isa::Scalar, &a, rows, &w, t, c, true);
+                    let mut zipped = vec![0.0; rows * t];
+                    for r in 0..rows {
+                        for tt in 0..t {
+                            zipped[(r / 2) * 2 * t + 2 * tt + r % 2] = a[r * t + tt];
+                        }
+                    }
+                    let b = PairedB::transposed(&w, c, t).unwrap();
+                    let mut y = vec![f32::NAN; rows * c + 3];
+                    matmul_pairs(&zipped, rows, &b, &mut y);
+                    assert!(y[rows * c..].iter().all(|x| x.is_nan()), "wrote past the output");
+                    assert_eq!(bits(&y[..rows * c]), bits(&want), "t {t} c {c} rows {rows}");
                 }
             }
         }

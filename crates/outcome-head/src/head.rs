@@ -18,14 +18,18 @@
 //! per z, the action embedding once per a, and the trunk as one matrix product
 //! per layer over all K * N_a pairs ([`crate::gemm`], one thread, the same
 //! bits on every path), so the hot path has no per-pair allocation; buffers
-//! live in a reusable [`Scratch`].
+//! live in a reusable [`Scratch`], on cache lines. On AVX-512 with an even
+//! number of pairs, the last trunk layer's SiLU writes its rows zipped in
+//! pairs and the output layer runs the pair kernel
+//! ([`crate::gemm::matmul_pairs`]); the bits are the same.
 
 use std::path::Path;
 
+use crate::aligned::Aligned;
 use crate::bundle::{HeadBundle, HeadSpec, N_OUTPUTS};
 use crate::error::{Error, Result};
 use crate::features::ActionFeatures;
-use crate::gemm::{Isa, PackedB, matmul};
+use crate::gemm::{Isa, PackedB, PairedB, matmul};
 use crate::kernels;
 
 /// One affine layer, `y = W x + b`, with `W` stored row-major (out x in) and
@@ -39,6 +43,9 @@ pub(crate) struct Dense {
     pub(crate) n_out: usize,
     fwd: PackedB,
     bwd: PackedB,
+    /// `W^T` for the row-pair kernel: a narrow layer (the output layer) on
+    /// the AVX-512F path only ([`crate::gemm::matmul_pairs`]).
+    pairs: Option<PairedB>,
 }
 
 impl Dense {
@@ -68,7 +75,8 @@ impl Dense {
     pub(crate) fn new(weight: Vec<f32>, bias: Vec<f32>, n_in: usize, n_out: usize, isa: Isa) -> Self {
         let fwd = PackedB::transposed(isa, &weight, n_out, n_in);
         let bwd = PackedB::plain(isa, &weight, n_out, n_in);
-        Self { weight, bias, n_in, n_out, fwd, bwd }
+        let pairs = if isa == Isa::Avx512 { PairedB::transposed(&weight, n_out, n_in) } else { None };
+        Self { weight, bias, n_in, n_out, fwd, bwd, pairs }
     }
 
     /// The path the layer's kernels run.
@@ -93,6 +101,31 @@ impl Dense {
         }
     }
 
+    /// [`Dense::apply`] with SiLU, the activations written to `zipped`
+    /// (rows x n_out) in interleaved row pairs (`kernels::bias_silu_pairs`)
+    /// for a next layer that runs [`Dense::apply_pairs`]; `y` is left
+    /// holding the pre-activations. On AVX-512F, for an even `rows` (the
+    /// blocks the product hands its epilogue are then whole pairs: 64 rows,
+    /// and the even rest).
+    fn apply_zipped(&self, x: &[f32], rows: usize, y: &mut [f32], zipped: &mut [f32]) {
+        let bias = &self.bias;
+        let mut at = 0;
+        matmul(x, rows, &self.fwd, y, &mut |blk| {
+            kernels::bias_silu_pairs(blk, bias, &mut zipped[at..at + blk.len()]);
+            at += blk.len();
+        });
+    }
+
+    /// [`Dense::apply`] without SiLU, from inputs in interleaved row pairs
+    /// ([`crate::gemm::matmul_pairs`]), for a layer with its pair packing.
+    fn apply_pairs(&self, zipped: &[f32], rows: usize, y: &mut [f32]) {
+        let Some(packed) = self.pairs.as_ref() else {
+            unreachable!("apply_pairs on a layer without its pair packing");
+        };
+        crate::gemm::matmul_pairs(zipped, rows, packed, y);
+        kernels::add_bias(self.isa(), &mut y[..rows * self.n_out], &self.bias);
+    }
+
     /// Reverse mode: `g_x = g_y W` for `rows` row-major output gradients.
     pub(crate) fn backward(&self, g_y: &[f32], rows: usize, g_x: &mut [f32]) {
         matmul(g_y, rows, &self.bwd, g_x, &mut |_| {});
@@ -105,9 +138,12 @@ impl Dense {
 pub struct Scratch {
     norm: Vec<f32>,
     emb: [Vec<f32>; 2],
-    gamma: Vec<f32>,
-    beta: Vec<f32>,
-    pairs: [Vec<f32>; 2],
+    gamma: Aligned,
+    beta: Aligned,
+    /// The trunk's ping-pong buffers, on cache lines (`crate::aligned`).
+    pairs: [Aligned; 2],
+    /// The last trunk layer's activations in row pairs (AVX-512F path).
+    zipped: Aligned,
 }
 
 fn grow(buf: &mut Vec<f32>, len: usize) {
@@ -354,11 +390,18 @@ impl Head {
         // FiLM parameters once per latent sample, the cross product, the trunk over all pairs.
         let pairs = k * n_a;
         let w = widest(&self.trunk).max(emb_width);
-        grow(&mut scratch.pairs[0], pairs * w);
-        grow(&mut scratch.pairs[1], pairs * w);
         let [p0, p1] = &mut scratch.pairs;
+        p0.grow(pairs * w);
+        p1.grow(pairs * w);
+        let (p0, p1) = (p0.as_mut_slice(), p1.as_mut_slice());
         self.film_rows(z, k, &emb[..n_a * emb_width], n_a, &mut scratch.gamma, &mut scratch.beta, p0);
-        self.trunk_rows(p0, p1, pairs, out, None);
+        let zipped = if self.out.pairs.is_some() {
+            scratch.zipped.grow(pairs * w);
+            Some(scratch.zipped.as_mut_slice())
+        } else {
+            None
+        };
+        self.trunk_rows(p0, p1, pairs, out, None, zipped);
         Ok(())
     }
 
@@ -373,13 +416,14 @@ impl Head {
         k: usize,
         emb: &[f32],
         n_a: usize,
-        gamma: &mut Vec<f32>,
-        beta: &mut Vec<f32>,
+        gamma: &mut Aligned,
+        beta: &mut Aligned,
         h: &mut [f32],
     ) {
         let width = self.gamma.n_out;
-        grow(gamma, k * width);
-        grow(beta, k * width);
+        gamma.grow(k * width);
+        beta.grow(k * width);
+        let (gamma, beta) = (gamma.as_mut_slice(), beta.as_mut_slice());
         self.gamma.apply(z, k, gamma, false);
         for g in &mut gamma[..k * width] {
             *g += 1.0;
@@ -402,20 +446,33 @@ impl Head {
     /// (the probe's reverse pass needs them) and the SiLU runs after the bias
     /// instead of inside the matrix product's epilogue: the same bits either
     /// way (`kernels::bias_silu` is `add_bias` then `silu`, tested).
+    ///
+    /// With `zipped` (rows x the last trunk width, and no `pre`), an even
+    /// `rows` and an output layer packed for the pair kernel (AVX-512F), the
+    /// last trunk layer writes its activations there in row pairs and the
+    /// output layer runs [`crate::gemm::matmul_pairs`] on them: the same bits
+    /// as the plain path, in about half the output layer's time.
     pub(crate) fn trunk_rows(
         &self,
-        h: &mut Vec<f32>,
-        spare: &mut Vec<f32>,
+        h: &mut [f32],
+        spare: &mut [f32],
         rows: usize,
         out: &mut [f32],
         mut pre: Option<&mut Vec<Vec<f32>>>,
+        zipped: Option<&mut [f32]>,
     ) {
         let (mut h, mut spare) = (h, spare);
-        for layer in &self.trunk {
+        let mut zipped = zipped.filter(|_| pre.is_none() && rows.is_multiple_of(2) && self.out.pairs.is_some());
+        let last = self.trunk.len().wrapping_sub(1);
+        for (i, layer) in self.trunk.iter().enumerate() {
             let n = rows * layer.n_out;
-            match pre.as_mut() {
-                None => layer.apply(h, rows, spare, true),
-                Some(keep) => {
+            match (pre.as_mut(), zipped.as_mut()) {
+                (None, Some(zip)) if i == last => {
+                    layer.apply_zipped(h, rows, spare, zip);
+                    return self.out.apply_pairs(zip, rows, out);
+                }
+                (None, _) => layer.apply(h, rows, spare, true),
+                (Some(keep), _) => {
                     layer.apply(h, rows, spare, false);
                     keep.push(spare[..n].to_vec());
                     kernels::silu(self.isa(), &mut spare[..n]);

@@ -2,6 +2,7 @@
 #![deny(missing_docs)]
 
 pub mod acquisition;
+mod aligned;
 pub mod bundle;
 pub mod error;
 pub mod features;

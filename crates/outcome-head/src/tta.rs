@@ -331,12 +331,12 @@ impl ProbeLikelihood for HeadProbe<'_> {
         // probe likelihood is the model the node scores with, bit for bit),
         // keeping each trunk layer's pre-activation.
         let w = h.trunk.iter().map(|l| l.n_out).max().unwrap_or(0).max(width);
-        let (mut gamma, mut beta) = (Vec::new(), Vec::new());
+        let (mut gamma, mut beta) = (crate::aligned::Aligned::default(), crate::aligned::Aligned::default());
         let (mut act, mut spare) = (vec![0.0; m * w], vec![0.0; m * w]);
         h.film_rows(z, m, &self.emb, 1, &mut gamma, &mut beta, &mut act);
         let mut pre = Vec::with_capacity(h.trunk.len());
         let mut out = vec![0.0; m * 6];
-        h.trunk_rows(&mut act, &mut spare, m, &mut out, Some(&mut pre));
+        h.trunk_rows(&mut act, &mut spare, m, &mut out, Some(&mut pre), None);
 
         // Reverse mode.
         let mut g_out = vec![0.0_f32; m * 6];

@@ -100,7 +100,9 @@ fn every_kernel_path_gives_identical_bits() {
             // The deployment size on one head only: the unoptimised test
             // build runs the kernels slowly.
             let big: &[(usize, usize)] = if case == "d64-default" { &[(32, 8)] } else { &[] };
-            for &(k, n_a) in [(1, 1), (3, 5), (13, 7)].iter().chain(big) {
+            // Odd pair counts run the plain output layer, even ones (2 x 3,
+            // 9 x 8: 72 rows, past one 64-row block) the AVX-512 pair kernel.
+            for &(k, n_a) in [(1, 1), (3, 5), (13, 7), (2, 3), (9, 8)].iter().chain(big) {
                 let z: Vec<f32> = (0..k * d).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.02).collect();
                 let a: Vec<f32> = (0..n_a * 7).map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.01).collect();
                 let want = reference.forward_vec(&z, k, &a, n_a).unwrap();
