@@ -27,8 +27,10 @@ use crate::gemm::Isa;
 /// the exponent bits. Every multiply-add is an explicit `f32::mul_add` (one
 /// rounding, a vector FMA in the SIMD builds), so every build rounds alike.
 /// Relative error about 2 ulp on `[-87, 88]`; inputs are clamped to that
-/// interval (so it saturates instead of overflowing).
-#[inline(always)]
+/// interval (so it saturates instead of overflowing). This is the definition
+/// of the kernels' exp; they compute `exp_f32(-x)` as [`exp_neg`], which the
+/// tests check against it on every f32.
+#[cfg(test)]
 fn exp_f32(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
@@ -104,7 +106,7 @@ fn silu_body(y: &mut [f32]) {
 #[inline(always)]
 fn silu_backward_body(g: &mut [f32], u: &[f32]) {
     for (g, &x) in g.iter_mut().zip(u) {
-        let s = 1.0 / (1.0 + exp_f32(-x));
+        let s = 1.0 / (1.0 + exp_neg(x));
         *g *= s * (1.0 + x * (1.0 - s));
     }
 }
