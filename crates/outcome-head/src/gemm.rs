@@ -66,8 +66,8 @@
 //! pairs (`a[p][2t + q] = x[2p + q][t]`, the layout the previous layer's
 //! SiLU epilogue writes) and B packed by [`PairedB`] with each column twice;
 //! one 64-bit broadcast puts both rows' value of t in every lane pair, so one
-//! vector holds both rows' outputs (12 of 16 lanes): 7.4 us instead of 13.7
-//! us for 256 x 256 x 6. Each output is still the chain above, so the bits
+//! vector holds both rows' outputs (12 of 16 lanes): about 7 us instead of
+//! 13.7 us for 256 x 256 x 6. Each output is still the chain above, so the bits
 //! are those of [`matmul`].
 
 use std::sync::OnceLock;

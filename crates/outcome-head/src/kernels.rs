@@ -187,8 +187,8 @@ dispatch! {
 /// On [`Isa::Avx512`] a hand-written loop that scales by `vscalefps` instead
 /// of building `2^n` in the exponent bits (the same product: both round the
 /// exact `e * 2^n` once); elsewhere [`bias_silu_auto`]. Every path returns
-/// the same bits (tested on every path, and over all 2^32 inputs by
-/// `exhaustive_silu_check`).
+/// the same bits (`every_f32_gives_the_reference_silu_bits_on_every_path`,
+/// over all 2^32 inputs in a release build).
 pub fn bias_silu(isa: Isa, y: &mut [f32], bias: &[f32]) {
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512 && isa.supported() {
