@@ -308,14 +308,15 @@ impl PairedB {
         if c_len == 0 || c_len > Self::MAX_C {
             return None;
         }
-        let mut data = vec![0.0; t_len * 16];
-        for t in 0..t_len {
+        let mut data = Aligned::default();
+        data.grow(t_len * 16);
+        for (t, lanes) in data.as_mut_slice().chunks_exact_mut(16).enumerate() {
             for c in 0..c_len {
-                data[t * 16 + 2 * c] = w[c * t_len + t];
-                data[t * 16 + 2 * c + 1] = w[c * t_len + t];
+                lanes[2 * c] = w[c * t_len + t];
+                lanes[2 * c + 1] = w[c * t_len + t];
             }
         }
-        Some(Self { t: t_len, c: c_len, data: Aligned::from_slice(&data) })
+        Some(Self { t: t_len, c: c_len, data })
     }
 }
 

@@ -18,7 +18,7 @@
 //! per z, the action embedding once per a, and the trunk as one matrix product
 //! per layer over all K * N_a pairs ([`crate::gemm`], one thread, the same
 //! bits on every path), so the hot path has no per-pair allocation; buffers
-//! live in a reusable [`Scratch`], on cache lines. On AVX-512 with an even
+//! live in a reusable [`Scratch`] (the large ones on cache lines). On AVX-512 with an even
 //! number of pairs, the last trunk layer's SiLU writes its rows zipped in
 //! pairs and the output layer runs the pair kernel
 //! ([`crate::gemm::matmul_pairs`]); the bits are the same.
@@ -103,7 +103,7 @@ impl Dense {
 
     /// [`Dense::apply`] with SiLU, the activations written to `zipped`
     /// (rows x n_out) in interleaved row pairs (`kernels::bias_silu_pairs`)
-    /// for a next layer that runs [`Dense::apply_pairs`]; `y` is left
+    /// for a next layer that runs [`crate::gemm::matmul_pairs`]; `y` is left
     /// holding the pre-activations. On AVX-512F, for an even `rows` (the
     /// blocks the product hands its epilogue are then whole pairs: 64 rows,
     /// and the even rest).
@@ -114,16 +114,6 @@ impl Dense {
             kernels::bias_silu_pairs(blk, bias, &mut zipped[at..at + blk.len()]);
             at += blk.len();
         });
-    }
-
-    /// [`Dense::apply`] without SiLU, from inputs in interleaved row pairs
-    /// ([`crate::gemm::matmul_pairs`]), for a layer with its pair packing.
-    fn apply_pairs(&self, zipped: &[f32], rows: usize, y: &mut [f32]) {
-        let Some(packed) = self.pairs.as_ref() else {
-            unreachable!("apply_pairs on a layer without its pair packing");
-        };
-        crate::gemm::matmul_pairs(zipped, rows, packed, y);
-        kernels::add_bias(self.isa(), &mut y[..rows * self.n_out], &self.bias);
     }
 
     /// Reverse mode: `g_x = g_y W` for `rows` row-major output gradients.
@@ -395,13 +385,7 @@ impl Head {
         p1.grow(pairs * w);
         let (p0, p1) = (p0.as_mut_slice(), p1.as_mut_slice());
         self.film_rows(z, k, &emb[..n_a * emb_width], n_a, &mut scratch.gamma, &mut scratch.beta, p0);
-        let zipped = if self.out.pairs.is_some() {
-            scratch.zipped.grow(pairs * w);
-            Some(scratch.zipped.as_mut_slice())
-        } else {
-            None
-        };
-        self.trunk_rows(p0, p1, pairs, out, None, zipped);
+        self.trunk_rows(p0, p1, pairs, out, None, Some(&mut scratch.zipped));
         Ok(())
     }
 
@@ -447,11 +431,11 @@ impl Head {
     /// instead of inside the matrix product's epilogue: the same bits either
     /// way (`kernels::bias_silu` is `add_bias` then `silu`, tested).
     ///
-    /// With `zipped` (rows x the last trunk width, and no `pre`), an even
-    /// `rows` and an output layer packed for the pair kernel (AVX-512F), the
-    /// last trunk layer writes its activations there in row pairs and the
-    /// output layer runs [`crate::gemm::matmul_pairs`] on them: the same bits
-    /// as the plain path, in about half the output layer's time.
+    /// With `zipped` (grown to rows x the last trunk width when used), no
+    /// `pre`, an even `rows` and an output layer packed for the pair kernel
+    /// (AVX-512F), the last trunk layer writes its activations there in row
+    /// pairs and the output layer runs [`crate::gemm::matmul_pairs`] on them:
+    /// the same bits as the plain path, in about half the output layer's time.
     pub(crate) fn trunk_rows(
         &self,
         h: &mut [f32],
@@ -459,17 +443,24 @@ impl Head {
         rows: usize,
         out: &mut [f32],
         mut pre: Option<&mut Vec<Vec<f32>>>,
-        zipped: Option<&mut [f32]>,
+        zipped: Option<&mut Aligned>,
     ) {
         let (mut h, mut spare) = (h, spare);
-        let mut zipped = zipped.filter(|_| pre.is_none() && rows.is_multiple_of(2) && self.out.pairs.is_some());
         let last = self.trunk.len().wrapping_sub(1);
+        let mut pair_out = match (zipped, self.out.pairs.as_ref(), self.trunk.last()) {
+            (Some(buf), Some(packed), Some(layer)) if pre.is_none() && rows.is_multiple_of(2) => {
+                buf.grow(rows * layer.n_out);
+                Some((buf.as_mut_slice(), packed))
+            }
+            _ => None,
+        };
         for (i, layer) in self.trunk.iter().enumerate() {
             let n = rows * layer.n_out;
-            match (pre.as_mut(), zipped.as_mut()) {
-                (None, Some(zip)) if i == last => {
+            match (pre.as_mut(), pair_out.as_mut()) {
+                (None, Some((zip, packed))) if i == last => {
                     layer.apply_zipped(h, rows, spare, zip);
-                    return self.out.apply_pairs(zip, rows, out);
+                    crate::gemm::matmul_pairs(zip, rows, packed, out);
+                    return kernels::add_bias(self.isa(), &mut out[..rows * self.out.n_out], &self.out.bias);
                 }
                 (None, _) => layer.apply(h, rows, spare, true),
                 (Some(keep), _) => {
